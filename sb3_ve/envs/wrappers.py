@@ -1,0 +1,40 @@
+"""Reward-convention wrappers for goal-conditioned envs."""
+
+from __future__ import annotations
+
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+
+
+class MinusOneRewardWrapper(gym.Wrapper):
+    """
+    Convert sparse 1/0 goal rewards (gymnasium-robotics mazes) to the paper's convention (§3.1).
+
+    The paper (and VESAC's distance |V(s, g)|) assumes a reward of -1 per step until the goal and 0
+    at the goal, so that ``V`` lies in ``[-1 / (1 - gamma), 0]``. This wrapper subtracts
+    ``success_reward`` from both the step reward and the vectorised ``compute_reward`` (which
+    replay buffers call when relabeling), so 1 -> 0 and 0 -> -1.
+
+    :param env: a goal-conditioned env whose sparse reward is ``success_reward`` at the goal and 0 elsewhere
+    :param success_reward: the wrapped env's reward at the goal
+    :param terminate_on_success: end the episode (``terminated=True``) on the step that reaches the goal
+    """
+
+    def __init__(self, env: gym.Env, success_reward: float = 1.0, terminate_on_success: bool = False):
+        super().__init__(env)
+        self.success_reward = float(success_reward)
+        self.terminate_on_success = terminate_on_success
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """Vectorised reward in the -1/0 convention."""
+        reward = self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+        return np.asarray(reward, dtype=np.float64) - self.success_reward
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        reward = float(reward) - self.success_reward
+        if self.terminate_on_success and reward == 0.0:
+            terminated = True
+        return obs, reward, terminated, truncated, info
