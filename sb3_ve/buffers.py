@@ -151,7 +151,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
     :param task_feature_indices: Goal dimensions that form the task feature of the density
         model, e.g. ``[0, 1]`` for the xy of a full-state goal; None keeps every dimension
     :param density_fifo_size: Capacity of ``B_l``, the FIFO of recently trained tasks
-    :param density_train_freq: Train the flow every this many ``sample()`` calls
+    :param density_train_freq: Train the flow every this many ``sample()`` calls (8: about the
+        reference code's 100 rounds per 600-step episode, and cheap enough on a CPU)
     :param density_gradient_steps: Flow gradient steps per training round
     :param density_batch_size: Flow training batch size (paper: 1024)
     :param density_learning_rate: Flow learning rate (paper: 1e-3)
@@ -182,7 +183,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         density_band: Sequence[float] = (0.8, 1.2),
         task_feature_indices: Sequence[int] | None = None,
         density_fifo_size: int = 100_000,
-        density_train_freq: int = 4,
+        density_train_freq: int = 8,
         density_gradient_steps: int = 1,
         density_batch_size: int = 1024,
         density_learning_rate: float = 1e-3,

@@ -67,7 +67,7 @@ class BoundedAffineCouplingTransform(AffineCouplingTransform):
 
 def build_real_nvp(
     features: int,
-    hidden_features: int = 64,
+    hidden_features: int = 32,
     num_layers: int = 4,
     num_blocks_per_layer: int = 1,
     log_scale_bound: float = DEFAULT_LOG_SCALE_BOUND,
@@ -160,7 +160,7 @@ class TaskDensityModel:
         fifo_size: int = 100_000,
         batch_size: int = 1024,
         learning_rate: float = 1e-3,
-        hidden_features: int = 64,
+        hidden_features: int = 32,
         num_layers: int = 4,
         log_scale_bound: float = DEFAULT_LOG_SCALE_BOUND,
         max_grad_norm: float = 10.0,
