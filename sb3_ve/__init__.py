@@ -1,7 +1,16 @@
-"""sb3-ve: Goal-Conditioned Reinforcement Learning with Virtual Experiences for Stable-Baselines3."""
+"""sb3-ve: Goal-Conditioned Reinforcement Learning with Virtual Experiences for Stable-Baselines3.
+
+The paper's three parts, one place each:
+
+* virtual goals and the task-density curriculum: :mod:`sb3_ve.buffers` and :mod:`sb3_ve.density`;
+* self-supervised subgoal planning: :class:`sb3_ve.vesac.policies.SubgoalNetwork` and
+  ``VESAC._subgoal_loss`` in :mod:`sb3_ve.vesac.vesac`;
+* subgoal-conditioned imitation: ``VESAC._imitation_kl`` in :mod:`sb3_ve.vesac.vesac`.
+"""
 
 from sb3_ve.buffers import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
 from sb3_ve.density import TaskDensityModel
 from sb3_ve.version import __version__
+from sb3_ve.vesac import VESAC
 
-__all__ = ["TaskDensityModel", "VirtualExperienceLoggerCallback", "VirtualExperienceReplayBuffer", "__version__"]
+__all__ = ["VESAC", "TaskDensityModel", "VirtualExperienceLoggerCallback", "VirtualExperienceReplayBuffer", "__version__"]

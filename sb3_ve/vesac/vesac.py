@@ -1,0 +1,543 @@
+"""
+VESAC: Soft Actor-Critic with Virtual Experiences (paper §4, Algorithm 1).
+
+One gradient step of :meth:`VESAC.train`, readable top to bottom:
+
+1. sample a batch of real / actual-goal / virtual-goal rows from the
+   :class:`~sb3_ve.buffers.VirtualExperienceReplayBuffer` (§4.1, Eq. 5);
+2. critic update: SAC's, unchanged (Eq. 2);
+3. subgoal network update, self-supervised and AWR-style (§4.2, Eq. 6-8);
+4. actor update: SAC's loss + (alpha / k) sum_i KL(pi_prior(.|s, sg_i) || pi(.|s, g)) (Eq. 9);
+5. polyak updates of the target critics and of the target actor (the prior policy).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.sac import SAC
+from torch.nn import functional as F
+
+from sb3_ve.buffers import VirtualExperienceReplayBuffer
+from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, VESACPolicy
+
+SelfVESAC = TypeVar("SelfVESAC", bound="VESAC")
+
+PRIORS = ("target", "current")
+SUBGOAL_SOURCES = ("planned", "random", "oracle")
+SUBGOAL_WEIGHTINGS = ("softmax", "exp")
+#: largest weight of the clipped-exponential AWR weighting (Peng et al., 2019)
+AWR_MAX_WEIGHT = 20.0
+
+
+def gaussian_kl(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_std_q: th.Tensor) -> th.Tensor:
+    """
+    KL(N(mean_p, std_p) || N(mean_q, std_q)) of diagonal Gaussians, summed over the last dim.
+
+    Applied to SAC's pre-tanh Gaussians, this is exactly the KL between the squashed policies:
+    the KL is invariant under the same bijection (tanh) applied to both.
+    """
+    var_p, var_q = th.exp(2 * log_std_p), th.exp(2 * log_std_q)
+    kl = log_std_q - log_std_p + (var_p + (mean_p - mean_q) ** 2) / (2 * var_q) - 0.5
+    return kl.sum(dim=-1)
+
+
+class VESAC(SAC):
+    """
+    Soft Actor-Critic with Virtual Experiences: virtual goals with a task-density curriculum
+    (in the replay buffer), self-supervised subgoal planning and subgoal-conditioned imitation.
+
+    Paper: "Goal-Conditioned Reinforcement Learning with Virtual Experiences" (VE).
+    Defaults are the paper's (Table 1, AntMaze column) unless noted.
+
+    Besides SAC's own arguments (see :class:`stable_baselines3.SAC`, documented there and
+    listed below), VESAC takes:
+
+    :param policy: The policy model to use ("MultiInputPolicy" or "MlpPolicy": both are
+        :class:`~sb3_ve.vesac.policies.VESACPolicy`)
+    :param env: The environment to learn from: a goal-conditioned env whose rewards are -1 per
+        step until the goal and 0 at the goal (paper §3.1), see ``value_bounds``
+    :param learning_rate: Actor and critic learning rate (paper: 1e-3)
+    :param buffer_size: Size of the replay buffer (paper: 1e6)
+    :param learning_starts: Random-action steps before learning (authors' code: 10k)
+    :param batch_size: Minibatch size (paper: 2048 for AntMaze; scale it down on a CPU)
+    :param tau: Polyak coefficient of target critics and target actor (paper: 5e-3)
+    :param gamma: Discount factor (paper: 0.99)
+    :param train_freq: Update the model every ``train_freq`` steps
+    :param gradient_steps: Gradient steps per rollout (-1: as many as env steps)
+    :param action_noise: Action noise for exploration
+    :param replay_buffer_class: Must be :class:`~sb3_ve.buffers.VirtualExperienceReplayBuffer`
+        (or a subclass); None selects it
+    :param replay_buffer_kwargs: Keyword arguments of the replay buffer
+    :param optimize_memory_usage: Not supported by the goal-relabeling buffers
+    :param n_steps: Must be 1 (n-step returns are not supported by goal relabeling)
+    :param ent_coef: SAC's entropy coefficient ("auto" learns it)
+    :param target_update_interval: Update targets every this many gradient steps
+    :param target_entropy: SAC's target entropy for ``ent_coef="auto"``
+    :param use_sde: Not supported (the KL term needs diagonal Gaussian actors)
+    :param sde_sample_freq: Unused (gSDE not supported)
+    :param use_sde_at_warmup: Unused (gSDE not supported)
+    :param stats_window_size: Window size of the rollout logging
+    :param imitation_coef: alpha of Eq. 9, the weight of the KL imitation term (paper: 0.1;
+        0 disables imitation)
+    :param n_subgoals: k, the number of subgoals (Eq. 6; paper: 1, k in {1, 2} studied)
+    :param subgoal_p_norm: p of the distance d = ||v(s, {sg}_k, g)||_p (Eq. 7; paper: inf; 1, 2, inf)
+    :param n_subgoal_samples: subgoals drawn from pi^h per row for the KL term (App. G: 10)
+    :param n_subgoal_candidates: buffer states scored per row as AWR targets of pi^h (Eq. 8); the
+        lowest-cost one is the target. The authors' code scores about 100; the default is chosen
+        by measurement on a CPU budget, see the README
+    :param subgoal_temperature: lambda of the AWR weights (0.1)
+    :param subgoal_weighting: "softmax" (weights softmax(adv / lambda) over the batch, summing to
+        1, as the authors' code) or "exp" (exp(adv / lambda) clipped at 20, normalised by the
+        batch size, as AWR)
+    :param subgoal_learning_rate: learning rate of pi^h (paper: 1e-4)
+    :param subgoal_net_arch: hidden sizes of pi^h (paper: [256, 256])
+    :param prior: prior policy of Eq. 9: "target" (the soft-updated target actor, paper) or
+        "current" (the detached online actor)
+    :param subgoal_source: subgoals of the KL term: "planned" (sampled from pi^h), "random"
+        (random buffer states) or "oracle" (``subgoal_oracle``)
+    :param subgoal_oracle: callable ``(observations: dict[str, np.ndarray], desired_goal:
+        np.ndarray) -> np.ndarray`` returning one subgoal state ``[observation, achieved_goal]``
+        per row (batch, state_dim) or k of them (batch, k, state_dim); needed for "oracle"
+    :param value_bounds: (v_min, v_max) clamp of V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g) when
+        used as a distance. None checks that the env follows the -1/0 reward convention and uses
+        (-1 / (1 - gamma), 0)
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param verbose: Verbosity level
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: Whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {  # type: ignore[assignment]
+        "MlpPolicy": MlpPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: VESACPolicy
+    replay_buffer: VirtualExperienceReplayBuffer  # type: ignore[assignment]
+
+    def __init__(
+        self,
+        policy: str | type[VESACPolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 10_000,
+        batch_size: int = 2048,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
+        use_sde_at_warmup: bool = False,
+        stats_window_size: int = 100,
+        imitation_coef: float = 0.1,
+        n_subgoals: int = 1,
+        subgoal_p_norm: float = math.inf,
+        n_subgoal_samples: int = 10,
+        n_subgoal_candidates: int = 4,
+        subgoal_temperature: float = 0.1,
+        subgoal_weighting: str = "softmax",
+        subgoal_learning_rate: float = 1e-4,
+        subgoal_net_arch: list[int] | None = None,
+        prior: str = "target",
+        subgoal_source: str = "planned",
+        subgoal_oracle: Callable[[dict[str, np.ndarray], np.ndarray], np.ndarray] | None = None,
+        value_bounds: tuple[float, float] | None = None,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if replay_buffer_class is None:
+            replay_buffer_class = VirtualExperienceReplayBuffer
+        if not (isinstance(replay_buffer_class, type) and issubclass(replay_buffer_class, VirtualExperienceReplayBuffer)):
+            raise TypeError(
+                f"VESAC needs replay_buffer_class=VirtualExperienceReplayBuffer (it samples candidate subgoal states from "
+                f"the buffer), got {replay_buffer_class}. For HER-only relabeling pass replay_buffer_kwargs="
+                "dict(virtual_fraction=0.0)."
+            )
+        if prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}.")
+        if subgoal_source not in SUBGOAL_SOURCES:
+            raise ValueError(f"subgoal_source must be one of {SUBGOAL_SOURCES}, got {subgoal_source!r}.")
+        if subgoal_source == "oracle" and subgoal_oracle is None:
+            raise ValueError("subgoal_source='oracle' needs subgoal_oracle=callable(observations, desired_goal) -> subgoal states.")
+        if subgoal_weighting not in SUBGOAL_WEIGHTINGS:
+            raise ValueError(f"subgoal_weighting must be one of {SUBGOAL_WEIGHTINGS}, got {subgoal_weighting!r}.")
+        if subgoal_p_norm < 1:
+            raise ValueError(f"subgoal_p_norm must be >= 1 (paper: 1, 2 or inf), got {subgoal_p_norm}.")
+        for name, value in (
+            ("n_subgoals", n_subgoals),
+            ("n_subgoal_samples", n_subgoal_samples),
+            ("n_subgoal_candidates", n_subgoal_candidates),
+        ):
+            if value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}.")
+        if imitation_coef < 0 or subgoal_temperature <= 0:
+            raise ValueError("imitation_coef must be >= 0 and subgoal_temperature > 0.")
+        if value_bounds is not None and not value_bounds[0] < value_bounds[1]:
+            raise ValueError(f"value_bounds must be (v_min, v_max) with v_min < v_max, got {value_bounds}.")
+        if use_sde:
+            raise ValueError("VESAC's KL term (Eq. 9) needs diagonal Gaussian actors: gSDE (use_sde=True) is not supported.")
+
+        self.imitation_coef = imitation_coef
+        self.n_subgoals = n_subgoals
+        self.subgoal_p_norm = float(subgoal_p_norm)
+        self.n_subgoal_samples = n_subgoal_samples
+        self.n_subgoal_candidates = n_subgoal_candidates
+        self.subgoal_temperature = subgoal_temperature
+        self.subgoal_weighting = subgoal_weighting
+        self.prior = prior
+        self.subgoal_source = subgoal_source
+        self.subgoal_oracle = subgoal_oracle
+        self.value_bounds = value_bounds
+        policy_kwargs = dict(policy_kwargs or {})
+        policy_kwargs.setdefault("n_subgoals", n_subgoals)
+        policy_kwargs.setdefault("subgoal_learning_rate", subgoal_learning_rate)
+        if subgoal_net_arch is not None:
+            policy_kwargs.setdefault("subgoal_net_arch", subgoal_net_arch)
+
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            use_sde_at_warmup=use_sde_at_warmup,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _setup_model(self) -> None:
+        if self.env is None and self.replay_buffer is None:
+            # VESAC.load(path) without an env (e.g. only to predict): HerReplayBuffer-based buffers
+            # need an env for rewards only when sampling, so build the buffer now and attach the env
+            # later through set_env().
+            self.set_random_seed(self.seed)
+            self.replay_buffer = self.replay_buffer_class(  # type: ignore[misc]
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                env=None,
+                device=self.device,
+                n_envs=self.n_envs,
+                optimize_memory_usage=self.optimize_memory_usage,
+                **self.replay_buffer_kwargs,
+            )
+        super()._setup_model()
+        if self.env is not None and self.value_bounds is None:
+            self._check_reward_convention(self.env)
+        self._v_min, self._v_max = self.value_bounds if self.value_bounds is not None else (-1.0 / (1.0 - self.gamma), 0.0)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset=force_reset)
+        if self.value_bounds is None:
+            self._check_reward_convention(self.env)  # type: ignore[arg-type]
+        if self.replay_buffer is not None and self.replay_buffer.env is None:
+            self.replay_buffer.set_env(self.env)  # type: ignore[arg-type]
+
+    def _create_aliases(self) -> None:
+        super()._create_aliases()
+        self.actor_target = self.policy.actor_target
+        self.subgoal_net = self.policy.subgoal_net
+
+    def _check_reward_convention(self, env: VecEnv) -> None:
+        """Check r = -1 per step until the goal, 0 at the goal (§3.1), on which |V| as a distance rests."""
+        goal_space = self.observation_space.spaces["desired_goal"]  # type: ignore[attr-defined]
+        assert isinstance(goal_space, spaces.Box)
+        goals = np.stack([goal_space.sample() for _ in range(8)])
+        others = np.stack([goal_space.sample() for _ in range(8)])
+        compute = lambda a, d: np.asarray(env.env_method("compute_reward", a, d, [{}] * len(a), indices=[0])[0], dtype=float)  # noqa: E731
+        at_goal, elsewhere = compute(goals, goals), compute(others, goals)
+        if not (np.all(at_goal == 0.0) and np.all(np.isin(elsewhere, (-1.0, 0.0)))):
+            raise ValueError(
+                "VESAC uses |V(s, g)| as a distance and assumes the paper's reward convention: -1 per step until the goal, "
+                f"0 at the goal (§3.1). This env's compute_reward gives {np.unique(at_goal)} at the goal and values in "
+                f"{np.unique(elsewhere)[:5]} elsewhere. Wrap the env with sb3_ve.envs.MinusOneRewardWrapper (for 1/0 sparse "
+                "rewards such as gymnasium-robotics mazes), or pass value_bounds=(v_min, v_max) for another convention."
+            )
+
+    # ------------------------------------------------------------------ the update
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)
+
+        logs: dict[str, list[float]] = {
+            key: []
+            for key in (
+                "ent_coef",
+                "ent_coef_loss",
+                "critic_loss",
+                "actor_loss",
+                "subgoal_loss",
+                "subgoal_advantage",
+                "subgoal_distance",
+                "kl_imitation",
+            )
+        }
+        for gradient_step in range(gradient_steps):
+            # --- 1. Batch of real, actual-goal and virtual-goal rows (§4.1, Eq. 5)
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            obs = data.observations
+            discounts = data.discounts if data.discounts is not None else self.gamma
+
+            # pi(.|s, g): one actor pass gives the action for SAC's loss and the Gaussian for the KL
+            mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(obs)
+            actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_pi, log_std_pi)
+            log_prob = log_prob.reshape(-1, 1)
+
+            # SAC's entropy temperature, unchanged
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+                logs["ent_coef_loss"].append(ent_coef_loss.item())
+            else:
+                ent_coef = self.ent_coef_tensor
+            logs["ent_coef"].append(ent_coef.item())
+
+            # --- 2. Critic (policy evaluation, Eq. 2): SAC's soft Bellman target
+            with th.no_grad():
+                next_actions, next_log_prob = self.actor.action_log_prob(data.next_observations)
+                next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+                next_q = th.min(next_q, dim=1, keepdim=True)[0] - ent_coef * next_log_prob.reshape(-1, 1)
+                target_q = data.rewards + (1 - data.dones) * discounts * next_q
+            current_q = self.critic(obs, data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+            assert isinstance(critic_loss, th.Tensor)
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            logs["critic_loss"].append(critic_loss.item())
+
+            # --- 3. Subgoal network pi^h (self-supervised subgoal planning, Eq. 6-8)
+            subgoal_mean, subgoal_log_std = self.subgoal_net(obs)
+            subgoal_loss, advantage, distance = self._subgoal_loss(obs, subgoal_mean, subgoal_log_std)
+            self.subgoal_net.optimizer.zero_grad()
+            subgoal_loss.backward()
+            self.subgoal_net.optimizer.step()
+            logs["subgoal_loss"].append(subgoal_loss.item())
+            logs["subgoal_advantage"].append(advantage)
+            logs["subgoal_distance"].append(distance)
+
+            # --- 4. Actor (policy improvement with subgoal-conditioned imitation, Eq. 9)
+            min_q_pi = th.min(th.cat(self.critic(obs, actions_pi), dim=1), dim=1, keepdim=True)[0]
+            actor_loss = (ent_coef * log_prob - min_q_pi).mean()
+            if self.imitation_coef > 0:
+                subgoals = self._kl_subgoals(obs, subgoal_mean.detach(), subgoal_log_std.detach())
+                kl = self._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+                actor_loss = actor_loss + self.imitation_coef * kl
+                logs["kl_imitation"].append(kl.item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+            logs["actor_loss"].append(actor_loss.item())
+
+            # --- 5. Target critics and target actor (the prior policy): polyak updates
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, values in logs.items():
+            if values:
+                self.logger.record(f"train/{key}", float(np.mean(values)))
+        self.replay_buffer.log_stats(self.logger)
+
+    # ------------------------------------------------------------------ pieces of the update
+    @th.no_grad()
+    def distance(self, state: dict[str, th.Tensor], goal: th.Tensor) -> th.Tensor:
+        """
+        Discounted distance |V(s, g)| with V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g), clamped to ``value_bounds``.
+
+        :param state: ``observation`` and ``achieved_goal`` tensors (n, ...)
+        :param goal: goals (n, goal_dim)
+        :return: (n,) distances
+        """
+        obs = VESACPolicy.goal_conditioned_obs(state, goal)
+        actions = self.actor(obs, deterministic=True)
+        value = th.min(th.cat(self.critic(obs, actions), dim=1), dim=1)[0]
+        return -value.clamp(self._v_min, self._v_max)
+
+    def subgoal_cost(self, obs: dict[str, th.Tensor], subgoals: th.Tensor) -> th.Tensor:
+        """
+        d(s, {sg}_k, g) = || [|V(s, sg_1)|, |V(sg_1, sg_2)|, ..., |V(sg_k, g)|] ||_p (Eq. 6-7).
+
+        All k + 1 legs of all sequences are evaluated in one batched actor and critic pass.
+
+        :param obs: batch of observations (B, ...) giving s and g
+        :param subgoals: subgoal sequences (B, m, k, state_dim): m sequences per row
+        :return: (B, m) costs
+        """
+        batch, m, k, state_dim = subgoals.shape
+        split = self.policy.split_state
+        start = {key: obs[key].float() for key in ("observation", "achieved_goal")}
+        s = th.cat([start["observation"], start["achieved_goal"]], dim=-1)
+        # legs: from [s, sg_1, ..., sg_k] to [sg_1, ..., sg_k, g]
+        froms = th.cat([s[:, None, None].expand(batch, m, 1, state_dim), subgoals], dim=2)  # (B, m, k+1, S)
+        to_goals = th.cat(
+            [split(subgoals)["achieved_goal"], obs["desired_goal"].float()[:, None, None].expand(batch, m, 1, -1)], dim=2
+        )
+        legs = self.distance(split(froms.reshape(-1, state_dim)), to_goals.reshape(batch * m * (k + 1), -1))
+        return th.linalg.vector_norm(legs.view(batch, m, k + 1), ord=self.subgoal_p_norm, dim=-1)
+
+    def _subgoal_loss(
+        self, obs: dict[str, th.Tensor], subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor
+    ) -> tuple[th.Tensor, float, float]:
+        """
+        AWR-style loss of pi^h (Eq. 8): pull pi^h toward the lowest-cost buffer candidate of each row,
+        weighted by the advantage A = d(pi^h's mean) - d(candidate).
+
+        :return: loss, mean advantage, mean cost of pi^h's mean
+        """
+        batch = subgoal_mean.shape[0]
+        candidates = self._buffer_states(batch * self.n_subgoal_candidates * self.n_subgoals).view(
+            batch, self.n_subgoal_candidates, self.n_subgoals, -1
+        )
+        with th.no_grad():
+            costs = self.subgoal_cost(obs, th.cat([subgoal_mean.detach()[:, None], candidates], dim=1))  # (B, 1 + C)
+            mean_cost, candidate_costs = costs[:, 0], costs[:, 1:]
+            best = candidate_costs.argmin(dim=1)
+            target = candidates[th.arange(batch), best]  # (B, k, S)
+            advantage = mean_cost - candidate_costs[th.arange(batch), best]
+            if self.subgoal_weighting == "softmax":
+                weights = th.softmax(advantage / self.subgoal_temperature, dim=0)
+            else:
+                weights = th.clamp(th.exp(advantage / self.subgoal_temperature), max=AWR_MAX_WEIGHT) / batch
+        log_prob = th.distributions.Normal(subgoal_mean, subgoal_log_std.exp()).log_prob(target).sum(dim=(1, 2))
+        loss = -(weights * log_prob).sum()
+        return loss, advantage.mean().item(), mean_cost.mean().item()
+
+    def _buffer_states(self, n: int) -> th.Tensor:
+        """n random buffer states as subgoal vectors [observation, achieved_goal] (n, state_dim)."""
+        states = self.replay_buffer.sample_states(n, env=self._vec_normalize_env)
+        return th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
+
+    @th.no_grad()
+    def _kl_subgoals(self, obs: dict[str, th.Tensor], subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor) -> th.Tensor:
+        """Subgoals of the KL term, (B, n, k, state_dim) with n = n_subgoal_samples (1 for the deterministic oracle)."""
+        batch = subgoal_mean.shape[0]
+        if self.subgoal_source == "planned":
+            noise = th.randn((batch, self.n_subgoal_samples, *subgoal_mean.shape[1:]), device=subgoal_mean.device)
+            return subgoal_mean[:, None] + subgoal_log_std.exp()[:, None] * noise
+        if self.subgoal_source == "random":
+            return self._buffer_states(batch * self.n_subgoal_samples * self.n_subgoals).view(
+                batch, self.n_subgoal_samples, self.n_subgoals, -1
+            )
+        assert self.subgoal_oracle is not None
+        numpy_obs = {key: value.cpu().numpy() for key, value in obs.items()}
+        oracle = np.asarray(self.subgoal_oracle(numpy_obs, numpy_obs["desired_goal"]), dtype=np.float32)
+        oracle = oracle.reshape(batch, 1, -1, subgoal_mean.shape[-1])
+        if oracle.shape[2] != self.n_subgoals:
+            raise ValueError(f"subgoal_oracle returned {oracle.shape[2]} subgoals per row, expected n_subgoals={self.n_subgoals}.")
+        return th.as_tensor(oracle, device=self.device)
+
+    def _imitation_kl(
+        self, obs: dict[str, th.Tensor], subgoals: th.Tensor, mean_pi: th.Tensor, log_std_pi: th.Tensor
+    ) -> th.Tensor:
+        """
+        (1 / k) sum_i KL(pi_prior(.|s, sg_i) || pi(.|s, g)), averaged over subgoal samples and the batch (Eq. 9).
+
+        The prior is evaluated for all B * n * k (state, subgoal) pairs in one pass, without gradient.
+
+        :param subgoals: (B, n, k, state_dim) subgoal states
+        :param mean_pi: pre-tanh mean of pi(.|s, g), (B, action_dim), with gradient
+        :param log_std_pi: its log-std, (B, action_dim), with gradient
+        :return: scalar KL
+        """
+        batch, n, k, _ = subgoals.shape
+        repeat = n * k
+        state = {key: obs[key].float().repeat_interleave(repeat, dim=0) for key in ("observation", "achieved_goal")}
+        subgoal_goal = self.policy.split_state(subgoals.reshape(batch * repeat, -1))["achieved_goal"]
+        prior_actor = self.actor_target if self.prior == "target" else self.actor
+        with th.no_grad():
+            mean_prior, log_std_prior, _ = prior_actor.get_action_dist_params(
+                VESACPolicy.goal_conditioned_obs(state, subgoal_goal)
+            )
+        kl = gaussian_kl(
+            mean_prior.view(batch, repeat, -1),
+            log_std_prior.view(batch, repeat, -1),
+            mean_pi[:, None],
+            log_std_pi[:, None],
+        )  # (B, n * k): mean over n samples and over the k subgoals = (1/k) sum_i E[KL]
+        return kl.mean()
+
+    # ------------------------------------------------------------------ SB3 plumbing
+    def learn(
+        self: SelfVESAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "VESAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfVESAC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor_target", "subgoal_net"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        return [*state_dicts, "subgoal_net.optimizer"], variables
