@@ -1,0 +1,294 @@
+"""Behaviour tests of VESAC: the maths of each loss, SB3 integration, save/load and seeding."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import gymnasium_robotics
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.her import HerReplayBuffer
+
+from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.vesac.vesac import gaussian_kl
+
+gym.register_envs(gymnasium_robotics)
+
+SMALL = dict(net_arch=[32, 32], subgoal_net_arch=[32, 32])
+
+
+def make_maze(max_episode_steps: int = 30) -> gym.Env:
+    return MinusOneRewardWrapper(gym.make("PointMaze_UMaze-v3", max_episode_steps=max_episode_steps))
+
+
+def small_vesac(env=None, **kwargs) -> VESAC:
+    params = dict(batch_size=32, learning_starts=64, buffer_size=5_000, seed=0, policy_kwargs=dict(SMALL))
+    params.update(kwargs)
+    return VESAC("MultiInputPolicy", env if env is not None else make_maze(), **params)
+
+
+def test_gaussian_kl_matches_monte_carlo():
+    """The analytic KL of diagonal Gaussians equals a Monte-Carlo estimate, also after tanh."""
+    gen = th.Generator().manual_seed(0)
+    mean_p, mean_q = th.randn(3, generator=gen), th.randn(3, generator=gen)
+    log_std_p, log_std_q = 0.3 * th.randn(3, generator=gen), 0.3 * th.randn(3, generator=gen)
+    p = th.distributions.Normal(mean_p, log_std_p.exp())
+    q = th.distributions.Normal(mean_q, log_std_q.exp())
+    x = p.sample((400_000,))
+    mc = (p.log_prob(x) - q.log_prob(x)).sum(-1).mean()
+    analytic = gaussian_kl(mean_p, log_std_p, mean_q, log_std_q)
+    assert analytic.item() == pytest.approx(mc.item(), rel=0.02, abs=0.01)
+    # tanh is the same bijection on both sides: the log-Jacobians cancel in log p - log q
+    y = th.tanh(x)
+    log_jac = th.log(1 - y**2 + 1e-12).sum(-1)
+    mc_squashed = ((p.log_prob(x).sum(-1) - log_jac) - (q.log_prob(x).sum(-1) - log_jac)).mean()
+    assert analytic.item() == pytest.approx(mc_squashed.item(), rel=0.02, abs=0.01)
+    assert gaussian_kl(mean_p, log_std_p, mean_p, log_std_p).item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_reward_convention_is_checked():
+    """1/0 sparse rewards are refused with a message naming the wrapper and the parameter."""
+    env = gym.make("PointMaze_UMaze-v3", max_episode_steps=30)
+    with pytest.raises(ValueError, match="MinusOneRewardWrapper.*value_bounds"):
+        VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32)
+    model = VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32, value_bounds=(0.0, 100.0))
+    assert (model._v_min, model._v_max) == (0.0, 100.0)
+    assert (small_vesac()._v_min, small_vesac()._v_max) == (pytest.approx(-100.0), 0.0)
+
+
+def test_bad_arguments():
+    """Unsupported buffer classes and impossible settings give clear errors."""
+    with pytest.raises(TypeError, match="VirtualExperienceReplayBuffer"):
+        small_vesac(replay_buffer_class=HerReplayBuffer)
+    with pytest.raises(ValueError, match="subgoal_oracle"):
+        small_vesac(subgoal_source="oracle")
+    with pytest.raises(ValueError, match="p_norm"):
+        small_vesac(subgoal_p_norm=0.5)
+    with pytest.raises(ValueError, match="gSDE"):
+        small_vesac(use_sde=True)
+    with pytest.raises(TypeError, match="Dict observation space"):
+        VESAC("MultiInputPolicy", "Pendulum-v1")
+
+
+def test_distance_and_subgoal_cost():
+    """|V| uses min over critics at the actor's mean action, clamped to [0, 100]; d is the p-norm of legs."""
+    model = small_vesac()
+    model.learn(100)
+    data = model.replay_buffer.sample(16)
+    obs = data.observations
+    state = {k: obs[k].float() for k in ("observation", "achieved_goal")}
+    dist = model.distance(state, obs["desired_goal"].float())
+    with th.no_grad():
+        full = {k: v.float() for k, v in obs.items()}
+        q = th.cat(model.critic(full, model.actor(full, deterministic=True)), dim=1).min(dim=1)[0]
+    assert th.allclose(dist, -q.clamp(-100.0, 0.0))
+    assert (dist >= 0).all() and (dist <= 100).all()
+    # cost of a subgoal sequence = ||[|V(s, sg)|, |V(sg, g)|]||_inf for k = 1
+    subgoal = th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float()[th.randperm(16)]
+    cost = model.subgoal_cost(obs, subgoal[:, None, None])[:, 0]
+    parts = model.policy.split_state(subgoal)
+    leg1 = model.distance(state, parts["achieved_goal"])
+    leg2 = model.distance(parts, obs["desired_goal"].float())
+    assert th.allclose(cost, th.maximum(leg1, leg2), atol=1e-5)
+    model.subgoal_p_norm = 2.0
+    cost2 = model.subgoal_cost(obs, subgoal[:, None, None])[:, 0]
+    assert th.allclose(cost2, th.sqrt(leg1**2 + leg2**2), atol=1e-4)
+
+
+@pytest.mark.parametrize("weighting,max_ratio", [("softmax", 0.85), ("exp", 0.6)])
+def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, max_ratio):
+    """With a known cost, AWR updates pull pi^h toward cheaper buffer candidates: the mean's cost drops.
+
+    The batch softmax with lambda = 0.1 puts almost all weight on the row with the largest advantage,
+    so it moves slower than the clipped exponential (measured: x0.74 against x0.38 in 150 steps).
+    """
+    model = small_vesac(n_subgoal_candidates=8, subgoal_learning_rate=1e-2, subgoal_weighting=weighting)
+    model.learn(100)
+    obs = model.replay_buffer.sample(64).observations
+    target_state = th.full((model.subgoal_net.state_dim,), 0.5)
+
+    def fake_cost(obs_, subgoals):  # cost = distance to a fixed "ideal" subgoal
+        return (subgoals - target_state).norm(dim=-1).amax(dim=-1)
+
+    monkeypatch.setattr(model, "subgoal_cost", fake_cost)
+    before = fake_cost(obs, model.subgoal_net(obs)[0][:, None].detach()).mean()
+    for _ in range(150):
+        mean, log_std = model.subgoal_net(obs)
+        loss, advantage, _ = model._subgoal_loss(obs, mean, log_std)
+        model.subgoal_net.optimizer.zero_grad()
+        loss.backward()
+        model.subgoal_net.optimizer.step()
+    after = fake_cost(obs, model.subgoal_net(obs)[0][:, None].detach()).mean()
+    assert after < max_ratio * before
+
+
+def test_vesac_without_imitation_and_virtual_goals_equals_sac():
+    """imitation_coef=0 and virtual_fraction=0: one update gives SAC+HER's losses and parameters."""
+    env = make_maze()
+    common = dict(batch_size=32, learning_starts=64, buffer_size=5_000, seed=3, learning_rate=1e-3)
+    vesac = VESAC(
+        "MultiInputPolicy", env, imitation_coef=0.0, replay_buffer_kwargs=dict(virtual_fraction=0.0),
+        policy_kwargs=dict(net_arch=[32, 32]), **common,
+    )
+    sac = SAC("MultiInputPolicy", make_maze(), replay_buffer_class=HerReplayBuffer, policy_kwargs=dict(net_arch=[32, 32]), **common)
+    vesac.learn(64)
+    sac.learn(64)
+    # same stored data and same weights
+    for key in sac.replay_buffer.observations:
+        np.testing.assert_array_equal(vesac.replay_buffer.observations[key], sac.replay_buffer.observations[key])
+    sac.policy.load_state_dict({k: v for k, v in vesac.policy.state_dict().items() if k in sac.policy.state_dict()})
+    sac.actor.optimizer.load_state_dict(vesac.actor.optimizer.state_dict())
+    sac.critic.optimizer.load_state_dict(vesac.critic.optimizer.state_dict())
+    logs = []
+    for model in (vesac, sac):
+        model.set_logger(Logger(None, []))
+        np.random.seed(7)
+        th.manual_seed(7)
+        model.train(gradient_steps=1, batch_size=32)
+        logs.append(dict(model.logger.name_to_value))
+    for key in ("train/critic_loss", "train/actor_loss", "train/ent_coef"):
+        assert logs[0][key] == pytest.approx(logs[1][key], rel=1e-6), key
+    for name, param in sac.policy.state_dict().items():
+        th.testing.assert_close(vesac.policy.state_dict()[name], param, msg=name)
+
+
+def test_kl_term_uses_target_actor_and_planned_subgoals():
+    """The KL term is the analytic KL from the prior (target actor at (s, sg)) to pi(.|s, g)."""
+    model = small_vesac()
+    model.learn(100)
+    obs = model.replay_buffer.sample(8).observations
+    mean_h, log_std_h = model.subgoal_net(obs)
+    subgoals = model._kl_subgoals(obs, mean_h.detach(), log_std_h.detach())
+    assert subgoals.shape == (8, model.n_subgoal_samples, 1, model.subgoal_net.state_dim)
+    mean_pi, log_std_pi, _ = model.actor.get_action_dist_params(obs)
+    kl = model._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+    # by hand, row by row
+    expected = []
+    for b in range(8):
+        for i in range(model.n_subgoal_samples):
+            sg_goal = model.policy.split_state(subgoals[b, i, 0])["achieved_goal"]
+            prior_obs = {"observation": obs["observation"][b : b + 1].float(), "achieved_goal": obs["achieved_goal"][b : b + 1].float(),
+                         "desired_goal": sg_goal[None]}
+            mp, lp, _ = model.actor_target.get_action_dist_params(prior_obs)
+            expected.append(gaussian_kl(mp, lp, mean_pi[b : b + 1], log_std_pi[b : b + 1]))
+    assert kl.item() == pytest.approx(th.cat(expected).mean().item(), rel=1e-4)
+    # the prior is the target actor, so perturbing the online actor's target does change it
+    model.prior = "current"
+    kl_current = model._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+    assert kl_current.item() != pytest.approx(kl.item(), rel=1e-6)
+
+
+def test_subgoal_sources_random_and_oracle():
+    """Random subgoals are buffer states; the oracle's subgoals are used as given."""
+    calls = []
+
+    def oracle(observations, desired_goal):
+        calls.append(len(desired_goal))
+        return np.concatenate([observations["observation"], desired_goal], axis=-1)
+
+    model = small_vesac(subgoal_source="oracle", subgoal_oracle=oracle)
+    model.learn(80)
+    assert calls and all(n == 32 for n in calls)
+    obs = model.replay_buffer.sample(4).observations
+    mean_h, log_std_h = model.subgoal_net(obs)
+    sg = model._kl_subgoals(obs, mean_h, log_std_h)
+    np.testing.assert_allclose(sg[:, 0, 0, -2:].numpy(), obs["desired_goal"].numpy(), rtol=1e-6)
+    model_random = small_vesac(subgoal_source="random")
+    model_random.learn(80)
+    states = model_random.replay_buffer
+    sg = model_random._kl_subgoals(obs, mean_h, log_std_h)
+    stored = np.concatenate([states.next_observations["observation"], states.next_observations["achieved_goal"]], axis=-1)
+    stored = stored[: states.pos, 0]
+    for row in sg.reshape(-1, sg.shape[-1]).numpy()[:10]:
+        assert np.isclose(stored, row, atol=1e-5).all(axis=1).any()
+
+
+def test_logger_keys():
+    """train() records the VE keys of the subgoal network, the KL term and the buffer's curriculum."""
+    model = small_vesac(replay_buffer_kwargs=dict(density_warmup_updates=0, density_train_freq=1, density_batch_size=64))
+    model.set_logger(Logger(None, []))
+    model.learn(100, reset_num_timesteps=False)
+    model.set_logger(Logger(None, []))
+    model.train(gradient_steps=5, batch_size=32)
+    values = model.logger.name_to_value
+    for key in (
+        "train/subgoal_loss",
+        "train/kl_imitation",
+        "train/subgoal_advantage",
+        "train/subgoal_distance",
+        "train/virtual_fraction",
+        "train/density_loss",
+        "train/density_fallback_rate",
+        "train/critic_loss",
+        "train/actor_loss",
+    ):
+        assert key in values, key
+    assert values["train/virtual_fraction"] == pytest.approx(0.4, abs=0.05)
+    assert values["train/kl_imitation"] >= 0
+
+
+def test_save_load_roundtrip(tmp_path):
+    """save/load restores the subgoal net, its optimizer and the target actor; predict works without env."""
+    model = small_vesac()
+    model.learn(150)
+    model.save(tmp_path / "vesac")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = VESAC.load(tmp_path / "vesac")
+    assert loaded.env is None
+    for name, param in model.policy.state_dict().items():
+        th.testing.assert_close(loaded.policy.state_dict()[name], param, msg=name)
+    assert any("subgoal_net" in name for name in model.policy.state_dict())
+    assert any("actor_target" in name for name in model.policy.state_dict())
+    opt_a, opt_b = model.subgoal_net.optimizer.state_dict(), loaded.subgoal_net.optimizer.state_dict()
+    assert opt_a["state"] and opt_a["state"].keys() == opt_b["state"].keys()
+    for key in opt_a["state"]:
+        th.testing.assert_close(opt_a["state"][key]["exp_avg"], opt_b["state"][key]["exp_avg"])
+    obs, _ = make_maze().reset(seed=1)
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # training continues after load
+    loaded.set_env(make_maze())
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    n_updates = loaded._n_updates
+    loaded.learn(50, reset_num_timesteps=False)
+    assert loaded._n_updates > n_updates
+    assert loaded.replay_buffer.density.n_updates >= model.replay_buffer.density.n_updates
+
+
+def test_vec_env_and_float64():
+    """Two envs and float64 observations train; subgoal states are sampled as float tensors."""
+    env = make_vec_env(make_maze, n_envs=2, seed=0)
+    assert env.observation_space["observation"].dtype == np.float64
+    model = small_vesac(env)
+    model.learn(160)
+    assert model._n_updates > 0
+    assert model.replay_buffer.sample(8).observations["observation"].dtype == th.float64
+
+
+def test_seeding_is_reproducible():
+    """Same seed, same first 1,000 updates (CPU): identical parameters afterwards."""
+    params = []
+    for _ in range(2):
+        model = small_vesac(
+            make_maze(), batch_size=16, n_subgoal_samples=2, replay_buffer_kwargs=dict(density_warmup_updates=5, density_batch_size=64)
+        )
+        model.learn(1064)
+        assert model._n_updates == 1000
+        params.append(model.policy.state_dict())
+    for name in params[0]:
+        th.testing.assert_close(params[0][name], params[1][name], msg=name)
+
+
+@pytest.mark.parametrize("n_subgoals,p", [(2, math.inf), (1, 1.0)])
+def test_k_and_p_variants(n_subgoals, p):
+    """k = 2 subgoal sequences and the 1-norm train without error and log finite losses."""
+    model = small_vesac(n_subgoals=n_subgoals, subgoal_p_norm=p)
+    model.set_logger(Logger(None, []))
+    model.learn(100, reset_num_timesteps=False)
+    assert model.subgoal_net(model.replay_buffer.sample(4).observations)[0].shape[1] == n_subgoals
+    assert np.isfinite(model.logger.name_to_value["train/subgoal_loss"])
