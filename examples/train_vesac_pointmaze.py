@@ -18,11 +18,11 @@ import os
 
 import gymnasium as gym
 import gymnasium_robotics
-import numpy as np
 import torch as th
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
 from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.evaluation import goal_success_rate
 
 gym.register_envs(gymnasium_robotics)
 
@@ -30,22 +30,6 @@ gym.register_envs(gymnasium_robotics)
 def make_env() -> gym.Env:
     # gymnasium-robotics mazes reward 1 at the goal and 0 elsewhere; VE assumes -1 per step, 0 at the goal.
     return MinusOneRewardWrapper(gym.make("PointMaze_UMaze-v3", max_episode_steps=100))
-
-
-def success_rate(model: VESAC, n_episodes: int = 50, seed: int = 10_000) -> float:
-    """Share of episodes on random tasks that reach the goal (distance <= 0.45) with the deterministic policy."""
-    env = make_env()
-    successes = []
-    for episode in range(n_episodes):
-        obs, _ = env.reset(seed=seed + episode)
-        reached = False
-        while True:
-            obs, reward, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
-            reached = reached or reward == 0.0
-            if reached or terminated or truncated:
-                break
-        successes.append(reached)
-    return float(np.mean(successes))
 
 
 def main() -> None:
@@ -71,7 +55,7 @@ def main() -> None:
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
     model.save(os.path.join(args.out, "model"))
     model.save_replay_buffer(os.path.join(args.out, "replay_buffer"))
-    result = {"timesteps": args.timesteps, "seed": args.seed, "success_rate_random_tasks": success_rate(model)}
+    result = {"timesteps": args.timesteps, "seed": args.seed, "success_rate_random_tasks": goal_success_rate(model, make_env(), n_episodes=50)}
     with open(os.path.join(args.out, "evaluation.json"), "w") as file:
         json.dump(result, file, indent=2)
     print(json.dumps(result))
