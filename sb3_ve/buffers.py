@@ -262,6 +262,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         )
         self.n_samples = 0
         self._warned_terminal_relabel = False
+        self._warned_single_episode = False
         self._reset_stats()
         if env is not None:
             check_vectorised_compute_reward(env, observation_space)
@@ -430,6 +431,13 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         if not is_virtual.all():
             # No other finished episode: keep an actual goal rather than a same-episode "virtual" one.
             goals[~is_virtual] = self._sample_goals(batch_indices[~is_virtual], env_indices[~is_virtual])
+            if not self._warned_single_episode:
+                self._warned_single_episode = True
+                warnings.warn(
+                    "Virtual goals need a second finished episode: rows without one were relabeled with actual (HER) "
+                    "goals instead. The realized share is logged as train/virtual_fraction; raise learning_starts "
+                    "above two episode lengths to avoid this."
+                )
         return goals, is_virtual
 
     def density_filter(self, log_density: np.ndarray, usable: np.ndarray | None = None) -> np.ndarray:
