@@ -12,6 +12,7 @@ like. The VE timing of ``sample()`` includes density scoring and (amortized) den
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import time
@@ -64,15 +65,17 @@ def main() -> None:
     rows = []
     for batch_size in (256, 2048):
         her = make_model(HerReplayBuffer, batch_size, args.steps)
-        her_ms = median_ms(lambda: her.replay_buffer.sample(batch_size), args.repeats)
-        sac_ms = median_ms(lambda: her.train(gradient_steps=1, batch_size=batch_size), max(5, args.repeats // 5))
+        her_ms = median_ms(functools.partial(her.replay_buffer.sample, batch_size), args.repeats)
+        sac_ms = median_ms(functools.partial(her.train, 1, batch_size), max(5, args.repeats // 5))
         for n_candidates in (16, 64, 256):
-            ve = make_model(VirtualExperienceReplayBuffer, batch_size, args.steps, n_candidates=n_candidates, density_warmup_updates=0)
+            ve = make_model(
+                VirtualExperienceReplayBuffer, batch_size, args.steps, n_candidates=n_candidates, density_warmup_updates=0
+            )
             buffer = ve.replay_buffer
             for _ in range(20):  # warm the flow up so that scoring is active
                 buffer.sample(batch_size)
             assert buffer.density_ready
-            ve_ms = median_ms(lambda: buffer.sample(batch_size), args.repeats)
+            ve_ms = median_ms(functools.partial(buffer.sample, batch_size), args.repeats)
             # median hides the every-k density training; report the mean as well
             start = time.perf_counter()
             for _ in range(args.repeats):
@@ -89,8 +92,9 @@ def main() -> None:
             }
             rows.append(row)
             print(
-                f"batch {batch_size:5d}  candidates {n_candidates:4d}  HER {her_ms:7.2f} ms  VE {ve_mean_ms:7.2f} ms (median "
-                f"{ve_ms:6.2f})  SAC step {sac_ms:7.2f} ms  (VE - HER) / SAC step = {row['ve_overhead_over_her_in_sac_steps']:.2f}",
+                f"batch {batch_size:5d}  candidates {n_candidates:4d}  HER {her_ms:7.2f} ms  "
+                f"VE {ve_mean_ms:7.2f} ms (median {ve_ms:6.2f})  SAC step {sac_ms:7.2f} ms  "
+                f"(VE - HER) / SAC step = {row['ve_overhead_over_her_in_sac_steps']:.2f}",
                 flush=True,
             )
     if args.out:

@@ -24,12 +24,11 @@ from collections import defaultdict
 
 import gymnasium as gym
 import gymnasium_robotics
-import numpy as np
 import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)
@@ -69,13 +68,27 @@ def main() -> None:
     th.set_num_threads(1)
     results = []
     for batch_size in args.batch_sizes:
-        sac = SAC("MultiInputPolicy", make_env(), batch_size=batch_size, learning_starts=args.fill,
-                  replay_buffer_class=HerReplayBuffer, learning_rate=1e-3, seed=0)
+        sac = SAC(
+            "MultiInputPolicy",
+            make_env(),
+            batch_size=batch_size,
+            learning_starts=args.fill,
+            replay_buffer_class=HerReplayBuffer,
+            learning_rate=1e-3,
+            seed=0,
+        )
         sac.learn(args.fill)
         sac_ms = time_steps(sac, batch_size, args.steps)
         for n_candidates in args.n_subgoal_candidates:
-            ve = VESAC("MultiInputPolicy", make_env(), batch_size=batch_size, learning_starts=args.fill,
-                       n_subgoal_candidates=n_candidates, replay_buffer_kwargs=dict(density_warmup_updates=0), seed=0)
+            ve = VESAC(
+                "MultiInputPolicy",
+                make_env(),
+                batch_size=batch_size,
+                learning_starts=args.fill,
+                n_subgoal_candidates=n_candidates,
+                replay_buffer_kwargs=dict(density_warmup_updates=0),
+                seed=0,
+            )
             ve.learn(args.fill)
             parts: dict[str, float] = defaultdict(float)
             buffer = ve.replay_buffer
@@ -87,12 +100,21 @@ def main() -> None:
             n_calls = args.steps + 3
             breakdown = {key: 1000 * value / n_calls for key, value in parts.items()}
             breakdown["sac_updates_backward_targets"] = ve_ms - sum(breakdown.values())
-            row = {"batch_size": batch_size, "n_subgoal_candidates": n_candidates, "sac_her_ms": sac_ms,
-                   "vesac_ms": ve_ms, "ratio": ve_ms / sac_ms, "vesac_breakdown_ms": breakdown}
+            row = {
+                "batch_size": batch_size,
+                "n_subgoal_candidates": n_candidates,
+                "sac_her_ms": sac_ms,
+                "vesac_ms": ve_ms,
+                "ratio": ve_ms / sac_ms,
+                "vesac_breakdown_ms": breakdown,
+            }
             results.append(row)
             parts_text = ", ".join(f"{k} {v:.1f}" for k, v in breakdown.items())
-            print(f"batch {batch_size:5d} candidates {n_candidates:3d}: SAC+HER {sac_ms:7.1f} ms  VESAC {ve_ms:7.1f} ms  "
-                  f"ratio {ve_ms / sac_ms:.2f}  [{parts_text}]", flush=True)
+            print(
+                f"batch {batch_size:5d} candidates {n_candidates:3d}: SAC+HER {sac_ms:7.1f} ms  VESAC {ve_ms:7.1f} ms  "
+                f"ratio {ve_ms / sac_ms:.2f}  [{parts_text}]",
+                flush=True,
+            )
     if args.out:
         with open(args.out, "w") as file:
             json.dump({"rows": results, "torch": th.__version__, "python": platform.python_version()}, file, indent=2)

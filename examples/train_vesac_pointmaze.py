@@ -55,7 +55,11 @@ def main() -> None:
     model.learn(args.timesteps, progress_bar=not args.no_progress_bar)
     model.save(os.path.join(args.out, "model"))
     model.save_replay_buffer(os.path.join(args.out, "replay_buffer"))
-    result = {"timesteps": args.timesteps, "seed": args.seed, "success_rate_random_tasks": goal_success_rate(model, make_env(), n_episodes=50)}
+    result = {
+        "timesteps": args.timesteps,
+        "seed": args.seed,
+        "success_rate_random_tasks": goal_success_rate(model, make_env(), n_episodes=50),
+    }
     with open(os.path.join(args.out, "evaluation.json"), "w") as file:
         json.dump(result, file, indent=2)
     print(json.dumps(result))

@@ -28,6 +28,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
@@ -223,13 +224,16 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                 "batch, and the real (original-goal) rows take the rest. Lower one of them."
             )
         if virtual_goal_selection not in VIRTUAL_GOAL_SELECTIONS:
-            raise ValueError(f"virtual_goal_selection must be one of {VIRTUAL_GOAL_SELECTIONS}, got {virtual_goal_selection!r}.")
+            raise ValueError(
+                f"virtual_goal_selection must be one of {VIRTUAL_GOAL_SELECTIONS}, got {virtual_goal_selection!r}."
+            )
         if n_candidates < 1:
             raise ValueError(f"n_candidates must be >= 1 (candidate goals per virtual row), got {n_candidates}.")
         low, high = (float(v) for v in density_band)
         if not 0.0 <= low < high:
             raise ValueError(
-                f"density_band=(low, high) must satisfy 0 <= low < high (e.g. the paper's (0.8, 1.2)), got {tuple(density_band)}: "
+                f"density_band=(low, high) must satisfy 0 <= low < high (e.g. the paper's (0.8, 1.2)), "
+                f"got {tuple(density_band)}: "
                 "an empty or inverted band keeps no candidate."
             )
         if relabel_dones not in RELABEL_DONES:
@@ -246,9 +250,11 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         self.density_band = (low, high)
         self.relabel_dones = relabel_dones
         self.task_feature_indices = None if task_feature_indices is None else [int(i) for i in task_feature_indices]
-        goal_dim = int(np.prod(observation_space.spaces["desired_goal"].shape))
+        goal_dim = get_flattened_obs_dim(observation_space.spaces["desired_goal"])
         if self.task_feature_indices is not None and any(not 0 <= i < goal_dim for i in self.task_feature_indices):
-            raise ValueError(f"task_feature_indices {self.task_feature_indices} out of range for goals of dimension {goal_dim}.")
+            raise ValueError(
+                f"task_feature_indices {self.task_feature_indices} out of range for goals of dimension {goal_dim}."
+            )
         feature_dim = 2 * (goal_dim if self.task_feature_indices is None else len(self.task_feature_indices))
         self.density_train_freq = int(density_train_freq)
         self.density_gradient_steps = int(density_gradient_steps)
@@ -273,7 +279,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         check_vectorised_compute_reward(env, self.observation_space)  # type: ignore[arg-type]
 
     def _reset_stats(self) -> None:
-        self._stats = {"rows": 0, "virtual_rows": 0, "scored_rows": 0, "fallback_rows": 0, "density_losses": []}
+        self._stats: dict[str, int] = {"rows": 0, "virtual_rows": 0, "scored_rows": 0, "fallback_rows": 0}
+        self._density_losses: list[float] = []
 
     def log_stats(self, logger: Logger) -> None:
         """
@@ -291,8 +298,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             logger.record("train/virtual_fraction", stats["virtual_rows"] / stats["rows"])
         if stats["scored_rows"] > 0:
             logger.record("train/density_fallback_rate", stats["fallback_rows"] / stats["scored_rows"])
-        if stats["density_losses"]:
-            logger.record("train/density_loss", float(np.mean(stats["density_losses"])))
+        if self._density_losses:
+            logger.record("train/density_loss", float(np.mean(self._density_losses)))
         logger.record("train/density_updates", self.density.n_updates)
         logger.record("train/density_nonfinite_steps", self.density.n_nonfinite_steps)
         self._reset_stats()
@@ -404,7 +411,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             rb, re = np.unravel_index(redraw, self.ep_length.shape)
             cand_batch[same_episode], cand_env[same_episode] = rb, re
             rows = np.nonzero(same_episode)[0]
-            same_episode[same_episode] = (re == env_indices[rows]) & (self.ep_start[rb, re] == row_ep_start[rows, 0])
+            same_episode[same_episode] = np.logical_and(
+                re == env_indices[rows], self.ep_start[rb, re] == row_ep_start[rows, 0]
+            )
         usable = ~same_episode
         cand_goals = self.next_observations["achieved_goal"][cand_batch, cand_env]  # (n, n_cand, goal_dim)
 
@@ -416,10 +425,10 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                 features = self.task_features(np.repeat(obs_ag[:, None], n_cand, axis=1), cand_goals)
                 log_e = self.density.log_density(features.reshape(n * n_cand, -1)).reshape(n, n_cand)
                 in_band = self.density_filter(log_e, usable)
-                has_band = in_band.any(axis=1)
+                has_band = np.asarray(in_band.any(axis=1))
                 self._stats["fallback_rows"] += int((~has_band & usable.any(axis=1)).sum())
                 # uniform choice among in-band candidates, else among usable ones
-                chooser = np.where(has_band[:, None], in_band, usable)
+                chooser: np.ndarray = np.where(has_band[:, None], in_band, usable)
             else:
                 self._stats["fallback_rows"] += n
                 chooser = usable
@@ -485,7 +494,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         obs["desired_goal"] = goals
         next_obs["desired_goal"] = goals
         assert self.env is not None, (
-            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: call set_env(env) after loading."
+            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
+            "call set_env(env) after loading."
         )
         if self.relabel_dones == "success":
             # One call: rewards of (s', g) and the reward of a reached goal (g, g).
@@ -538,7 +548,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             for _ in range(self.density_gradient_steps):
                 loss = self.density.train_step()
                 if loss is not None:
-                    self._stats["density_losses"].append(loss)
+                    self._density_losses.append(loss)
 
     def sample_states(self, n: int, env: VecNormalize | None = None) -> dict[str, th.Tensor]:
         """

@@ -14,7 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.her import HerReplayBuffer
 
-from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.vesac.vesac import gaussian_kl
 
@@ -55,7 +55,7 @@ def test_gaussian_kl_matches_monte_carlo():
 def test_reward_convention_is_checked():
     """1/0 sparse rewards are refused with a message naming the wrapper and the parameter."""
     env = gym.make("PointMaze_UMaze-v3", max_episode_steps=30)
-    with pytest.raises(ValueError, match="MinusOneRewardWrapper.*value_bounds"):
+    with pytest.raises(ValueError, match=r"MinusOneRewardWrapper.*value_bounds"):
         VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32)
     model = VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32, value_bounds=(0.0, 100.0))
     assert (model._v_min, model._v_max) == (0.0, 100.0)
@@ -120,7 +120,7 @@ def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, 
     before = fake_cost(obs, model.subgoal_net(obs)[0][:, None].detach()).mean()
     for _ in range(150):
         mean, log_std = model.subgoal_net(obs)
-        loss, advantage, _ = model._subgoal_loss(obs, mean, log_std)
+        loss, _, _ = model._subgoal_loss(obs, mean, log_std)
         model.subgoal_net.optimizer.zero_grad()
         loss.backward()
         model.subgoal_net.optimizer.step()
@@ -133,10 +133,16 @@ def test_vesac_without_imitation_and_virtual_goals_equals_sac():
     env = make_maze()
     common = dict(batch_size=32, learning_starts=64, buffer_size=5_000, seed=3, learning_rate=1e-3)
     vesac = VESAC(
-        "MultiInputPolicy", env, imitation_coef=0.0, replay_buffer_kwargs=dict(virtual_fraction=0.0),
-        policy_kwargs=dict(net_arch=[32, 32]), **common,
+        "MultiInputPolicy",
+        env,
+        imitation_coef=0.0,
+        replay_buffer_kwargs=dict(virtual_fraction=0.0),
+        policy_kwargs=dict(net_arch=[32, 32]),
+        **common,
     )
-    sac = SAC("MultiInputPolicy", make_maze(), replay_buffer_class=HerReplayBuffer, policy_kwargs=dict(net_arch=[32, 32]), **common)
+    sac = SAC(
+        "MultiInputPolicy", make_maze(), replay_buffer_class=HerReplayBuffer, policy_kwargs=dict(net_arch=[32, 32]), **common
+    )
     vesac.learn(64)
     sac.learn(64)
     # same stored data and same weights
@@ -173,8 +179,11 @@ def test_kl_term_uses_target_actor_and_planned_subgoals():
     for b in range(8):
         for i in range(model.n_subgoal_samples):
             sg_goal = model.policy.split_state(subgoals[b, i, 0])["achieved_goal"]
-            prior_obs = {"observation": obs["observation"][b : b + 1].float(), "achieved_goal": obs["achieved_goal"][b : b + 1].float(),
-                         "desired_goal": sg_goal[None]}
+            prior_obs = {
+                "observation": obs["observation"][b : b + 1].float(),
+                "achieved_goal": obs["achieved_goal"][b : b + 1].float(),
+                "desired_goal": sg_goal[None],
+            }
             mp, lp, _ = model.actor_target.get_action_dist_params(prior_obs)
             expected.append(gaussian_kl(mp, lp, mean_pi[b : b + 1], log_std_pi[b : b + 1]))
     assert kl.item() == pytest.approx(th.cat(expected).mean().item(), rel=1e-4)
@@ -275,7 +284,10 @@ def test_seeding_is_reproducible():
     params = []
     for _ in range(2):
         model = small_vesac(
-            make_maze(), batch_size=16, n_subgoal_samples=2, replay_buffer_kwargs=dict(density_warmup_updates=5, density_batch_size=64)
+            make_maze(),
+            batch_size=16,
+            n_subgoal_samples=2,
+            replay_buffer_kwargs=dict(density_warmup_updates=5, density_batch_size=64),
         )
         model.learn(1064)
         assert model._n_updates == 1000

@@ -53,6 +53,8 @@ class SubgoalNetwork(nn.Module):
     :param activation_fn: activation (paper: ReLU)
     """
 
+    optimizer: th.optim.Optimizer
+
     def __init__(
         self,
         observation_space: spaces.Dict,
@@ -121,7 +123,9 @@ class VESACPolicy(SACPolicy):
         self.n_subgoals = n_subgoals
         self.subgoal_net_arch = [256, 256] if subgoal_net_arch is None else subgoal_net_arch
         self.subgoal_learning_rate = subgoal_learning_rate
-        super().__init__(observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs)
+        super().__init__(
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
@@ -135,7 +139,7 @@ class VESACPolicy(SACPolicy):
             net_arch=self.subgoal_net_arch,
             activation_fn=self.activation_fn,
         ).to(self.device)
-        self.subgoal_net.optimizer = self.optimizer_class(  # type: ignore[assignment]
+        self.subgoal_net.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.subgoal_net.parameters(), lr=self.subgoal_learning_rate, **self.optimizer_kwargs
         )
 

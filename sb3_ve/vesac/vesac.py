@@ -30,7 +30,7 @@ from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
 from sb3_ve.buffers import VirtualExperienceReplayBuffer
-from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, VESACPolicy
+from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, SubgoalNetwork, VESACPolicy
 
 SelfVESAC = TypeVar("SelfVESAC", bound="VESAC")
 
@@ -127,6 +127,7 @@ class VESAC(SAC):
     }
     policy: VESACPolicy
     replay_buffer: VirtualExperienceReplayBuffer  # type: ignore[assignment]
+    subgoal_net: SubgoalNetwork
 
     def __init__(
         self,
@@ -185,7 +186,9 @@ class VESAC(SAC):
         if subgoal_source not in SUBGOAL_SOURCES:
             raise ValueError(f"subgoal_source must be one of {SUBGOAL_SOURCES}, got {subgoal_source!r}.")
         if subgoal_source == "oracle" and subgoal_oracle is None:
-            raise ValueError("subgoal_source='oracle' needs subgoal_oracle=callable(observations, desired_goal) -> subgoal states.")
+            raise ValueError(
+                "subgoal_source='oracle' needs subgoal_oracle=callable(observations, desired_goal) -> subgoal states."
+            )
         if subgoal_weighting not in SUBGOAL_WEIGHTINGS:
             raise ValueError(f"subgoal_weighting must be one of {SUBGOAL_WEIGHTINGS}, got {subgoal_weighting!r}.")
         if subgoal_p_norm < 1:
@@ -333,12 +336,13 @@ class VESAC(SAC):
 
             # pi(.|s, g): one actor pass gives the action for SAC's loss and the Gaussian for the KL
             mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(obs)
-            actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_pi, log_std_pi)
+            actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_pi, log_std_pi)  # type: ignore[call-arg]
             log_prob = log_prob.reshape(-1, 1)
 
             # SAC's entropy temperature, unchanged
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 ent_coef = th.exp(self.log_ent_coef.detach())
+                assert isinstance(self.target_entropy, float)
                 ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
                 self.ent_coef_optimizer.zero_grad()
                 ent_coef_loss.backward()
@@ -483,7 +487,9 @@ class VESAC(SAC):
         oracle = np.asarray(self.subgoal_oracle(numpy_obs, numpy_obs["desired_goal"]), dtype=np.float32)
         oracle = oracle.reshape(batch, 1, -1, subgoal_mean.shape[-1])
         if oracle.shape[2] != self.n_subgoals:
-            raise ValueError(f"subgoal_oracle returned {oracle.shape[2]} subgoals per row, expected n_subgoals={self.n_subgoals}.")
+            raise ValueError(
+                f"subgoal_oracle returned {oracle.shape[2]} subgoals per row, expected n_subgoals={self.n_subgoals}."
+            )
         return th.as_tensor(oracle, device=self.device)
 
     def _imitation_kl(
