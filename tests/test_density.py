@@ -1,0 +1,263 @@
+"""Behaviour tests of the task density model: RealNVP fit, bounded coupling, non-finite safety, FIFO, pickling."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch as th
+from nflows.transforms.coupling import AffineCouplingTransform
+from scipy.special import logsumexp
+
+import sb3_ve.density as density_module
+from sb3_ve.density import BoundedAffineCouplingTransform, TaskDensityModel, TaskFIFO, build_real_nvp, task_features
+
+# 4 tight components at the corners of a square of side 2
+MEANS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+STD = 0.05
+
+
+def sample_mixture(rng: np.random.Generator, n: int) -> np.ndarray:
+    return MEANS[rng.integers(0, len(MEANS), n)] + STD * rng.standard_normal((n, 2))
+
+
+def mixture_log_pdf(x: np.ndarray) -> np.ndarray:
+    """Exact log density of the equal-weight isotropic Gaussian mixture."""
+    sq = ((x[:, None, :] - MEANS[None]) ** 2).sum(-1)
+    return logsumexp(-sq / (2 * STD**2) - np.log(2 * np.pi * STD**2), axis=1) - np.log(len(MEANS))
+
+
+def log_density_in_data_space(model: TaskDensityModel, x: np.ndarray) -> np.ndarray:
+    """log_density is in the standardised space: add log|d standardise / dx| = -sum log std."""
+    return model.log_density(x) - 0.5 * np.log(model.normalizer.var + 1e-8).sum()
+
+
+def fit_mixture(seed: int, steps: int, lr_drop_at: float | None = None, **kwargs) -> tuple[float, float]:
+    """Train a TaskDensityModel on mixture samples; return (held-out mean log-lik of the flow, of the true mixture)."""
+    np.random.seed(seed)
+    th.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = TaskDensityModel(feature_dim=2, fifo_size=20_000, batch_size=512, **kwargs)
+    model.push(sample_mixture(rng, 20_000))
+    for step in range(steps):
+        if lr_drop_at is not None and step == int(lr_drop_at * steps):
+            for group in model.optimizer.param_groups:  # test-side schedule: fine-tune the tight modes
+                group["lr"] *= 0.2
+        model.train_step()
+    assert model.n_updates == steps and model.n_nonfinite_steps == 0
+    held_out = sample_mixture(rng, 5_000)
+    return float(log_density_in_data_space(model, held_out).mean()), float(mixture_log_pdf(held_out).mean())
+
+
+def test_flow_fits_tight_gaussian_mixture():
+    """Held-out log-likelihood of the trained flow is within 0.5 nats of the true mixture's (about 1.78 nats)."""
+    flow_ll, true_ll = fit_mixture(seed=0, steps=1500, lr_drop_at=0.7, hidden_features=64, num_layers=6)
+    assert true_ll == pytest.approx(1.78, abs=0.05)
+    assert flow_ll > true_ll - 0.5
+    assert flow_ll < true_ll + 0.05  # cannot beat the truth by more than sampling noise
+
+
+class StockAffineCoupling(AffineCouplingTransform):
+    """nflows 0.14's own coupling: scale = sigmoid(u + 2) + 1e-3, i.e. in (0.001, 1.001)."""
+
+    def __init__(self, mask, transform_net_create_fn, log_scale_bound=None):
+        super().__init__(mask, transform_net_create_fn)
+
+
+def test_symmetric_scale_bound_beats_stock_coupling(monkeypatch):
+    """
+    Same flow, data and budget: the symmetric bound (|log scale| < 3) fits the tight mixture far better than stock nflows.
+
+    With stock scales in (0.001, 1.001) every layer can only contract (data -> noise), so the
+    log-Jacobian is <= 6 log(1.001) and, in the standardised space, log p <= log N(0; 0, I) + 0.006
+    = -log(2 pi) + 0.006 ~ -1.83 whatever the training: the tight modes (about +3.2 nats each) are
+    out of reach. The bounded layers can expand by up to e^3 ~ 20 per layer.
+    """
+    kwargs = dict(seed=1, steps=500, hidden_features=64, num_layers=6)
+    bounded_ll, _ = fit_mixture(**kwargs)
+    monkeypatch.setattr(density_module, "BoundedAffineCouplingTransform", StockAffineCoupling)
+    stock_ll, _ = fit_mixture(**kwargs)
+    assert stock_ll < -1.8
+    assert bounded_ll > stock_ll + 2.0
+
+
+def test_bounded_coupling_scale_range_and_identity_init():
+    """Scale = exp(b tanh(u / b)): in (e^-b, e^b), 1 at u = 0; a non-positive bound is rejected."""
+    mask = th.tensor([-1.0, 1.0])
+    transform = BoundedAffineCouplingTransform(mask, lambda i, o: th.nn.Linear(i, o), log_scale_bound=2.0)
+    u = th.tensor([[-1e4], [-1.0], [0.0], [1.0], [1e4]])
+    params = th.cat([th.zeros_like(u), u], dim=1)  # [shift, unconstrained scale]
+    scale, shift = transform._scale_and_shift(params)
+    np.testing.assert_allclose(scale[:, 0].numpy(), np.exp(2.0 * np.tanh(u[:, 0].numpy() / 2.0)), rtol=1e-6)
+    assert scale[2, 0].item() == 1.0 and th.all(shift == 0)
+    assert scale[0, 0].item() == pytest.approx(np.exp(-2.0)) and scale[-1, 0].item() == pytest.approx(np.exp(2.0))
+    assert scale[-1, 0].item() > 1.001  # expands, unlike stock nflows
+    with pytest.raises(ValueError, match="log_scale_bound must be > 0"):
+        BoundedAffineCouplingTransform(mask, lambda i, o: th.nn.Linear(i, o), log_scale_bound=0.0)
+    with pytest.raises(ValueError, match="at least 2 input features"):
+        build_real_nvp(1)
+
+
+def test_standardisation_makes_scores_invariant_to_affine_rescaling():
+    """Inputs are standardised with running stats: data x and 50 x + 100 give the same (standardised) scores."""
+    x = sample_mixture(np.random.default_rng(2), 4_000)
+    scores = []
+    for data in (x, 50.0 * x + 100.0):
+        np.random.seed(2)
+        th.manual_seed(2)
+        model = TaskDensityModel(feature_dim=2, fifo_size=4_000, batch_size=256)
+        model.push(data)
+        for _ in range(30):  # early, stable phase: float32 rounding differences are not yet amplified
+            model.train_step()
+        scores.append(model.log_density(data[:200]))
+    assert np.ptp(scores[0]) > 0.5
+    np.testing.assert_allclose(scores[0], scores[1], atol=1e-3)
+
+
+# ---------------------------------------------------------------------------------------------- non-finite input
+def trained_model(seed: int = 0) -> TaskDensityModel:
+    np.random.seed(seed)
+    th.manual_seed(seed)
+    model = TaskDensityModel(feature_dim=2, fifo_size=256, batch_size=64)
+    model.push(np.random.default_rng(seed).normal(size=(256, 2)))
+    for _ in range(3):
+        assert model.train_step() is not None
+    return model
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.parametrize(("bad_value", "via"), [(np.nan, "push"), (np.inf, "push"), (-np.inf, "push"), (np.nan, "fifo")])
+def test_non_finite_features_skip_the_step_and_keep_parameters_finite(bad_value, via):
+    """A non-finite batch is skipped (None), counted in n_nonfinite_steps, and never changes the parameters."""
+    model = trained_model()
+    before = [p.detach().clone() for p in model.flow.parameters()]
+    n_updates = model.n_updates
+    bad = np.array([[bad_value, 0.0], [0.5, bad_value]] * 32)  # a quarter of the FIFO
+    if via == "push":
+        model.push(bad)  # FIFO and normaliser
+    else:
+        model.fifo.push(bad)  # FIFO only: the loss guard alone
+    for i in range(5):
+        assert model.train_step() is None
+        assert model.n_nonfinite_steps == i + 1
+    assert model.n_updates == n_updates
+    for p, q in zip(model.flow.parameters(), before, strict=True):
+        assert th.isfinite(p).all()
+        assert th.equal(p, q)
+    assert all(th.isfinite(v).all() for s in model.optimizer.state.values() for v in s.values() if th.is_tensor(v))
+    if via == "fifo":
+        # once the bad rows are overwritten, training resumes
+        model.fifo.push(np.random.default_rng(1).normal(size=(256, 2)))
+        assert model.train_step() is not None and model.n_updates == n_updates + 1
+
+
+def test_infinite_fifo_rows_are_clipped_not_propagated():
+    """With finite normaliser stats, +-inf task features are clipped to +-clip_obs std: the step is finite."""
+    model = trained_model()
+    model.fifo.push(np.array([[np.inf, 0.0], [0.5, -np.inf]] * 32))
+    loss = model.train_step()
+    assert loss is not None and np.isfinite(loss)
+    assert all(th.isfinite(p).all() for p in model.flow.parameters())
+    assert np.isfinite(model.log_density(np.array([[np.inf, -np.inf]]))).all()
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+@pytest.mark.xfail(
+    strict=True,
+    reason="sb3_ve/density.py TaskDensityModel.push updates the RunningMeanStd with non-finite rows: "
+    "one NaN/inf row makes normalizer.mean/var NaN forever, so every later step is skipped and "
+    "log_density is NaN even after the FIFO no longer holds the bad rows.",
+)
+def test_training_recovers_once_non_finite_rows_left_the_fifo():
+    """After the FIFO has been refilled with finite rows, training and scoring work again."""
+    model = trained_model()
+    model.push(np.array([[np.nan, 0.0]]))
+    model.push(np.random.default_rng(1).normal(size=(512, 2)))  # overwrites the whole FIFO (256)
+    assert np.isfinite(model.fifo.data).all()
+    assert model.train_step() is not None
+    assert np.isfinite(model.log_density(np.zeros((3, 2)))).all()
+
+
+def test_train_step_on_empty_fifo_does_nothing():
+    """No data: no step, nothing counted."""
+    model = TaskDensityModel(feature_dim=2, fifo_size=16, batch_size=8)
+    assert model.train_step() is None
+    assert (model.n_updates, model.n_nonfinite_steps) == (0, 0)
+
+
+# ---------------------------------------------------------------------------------------------- FIFO
+def oldest_to_newest(fifo: TaskFIFO) -> np.ndarray:
+    if not fifo.full:
+        return fifo.data[: fifo.pos]
+    return fifo.data[(fifo.pos + np.arange(fifo.capacity)) % fifo.capacity]
+
+
+def rows(start: int, stop: int) -> np.ndarray:
+    return np.arange(start, stop, dtype=np.float32)[:, None] * np.array([[1.0, -1.0]], dtype=np.float32)
+
+
+def test_fifo_keeps_the_most_recent_rows_in_order():
+    """TaskFIFO holds the last `capacity` pushed rows, oldest overwritten first, in any chunking."""
+    fifo = TaskFIFO(capacity=5, feature_dim=2)
+    assert len(fifo) == 0
+    fifo.push(rows(0, 3))
+    assert len(fifo) == 3 and not fifo.full
+    np.testing.assert_array_equal(oldest_to_newest(fifo), rows(0, 3))
+    fifo.push(rows(3, 7))  # wraps: 0 and 1 are overwritten
+    assert len(fifo) == 5 and fifo.full
+    np.testing.assert_array_equal(oldest_to_newest(fifo), rows(2, 7))
+    fifo.push(rows(7, 8))
+    np.testing.assert_array_equal(oldest_to_newest(fifo), rows(3, 8))
+    fifo.push(rows(8, 20))  # more than the capacity at once
+    np.testing.assert_array_equal(oldest_to_newest(fifo), rows(15, 20))
+    fifo.push(rows(20, 20))  # empty push is a no-op
+    np.testing.assert_array_equal(oldest_to_newest(fifo), rows(15, 20))
+
+
+def test_fifo_samples_only_stored_rows():
+    """sample() draws among stored rows only (not the zero padding of a partly filled FIFO); empty raises."""
+    fifo = TaskFIFO(capacity=100, feature_dim=2)
+    with pytest.raises(RuntimeError, match="empty"):
+        fifo.sample(4)
+    fifo.push(rows(1, 4))
+    np.random.seed(0)
+    drawn = fifo.sample(300)
+    assert drawn.shape == (300, 2)
+    assert {tuple(r) for r in drawn} == {tuple(r) for r in rows(1, 4)}
+    with pytest.raises(ValueError, match="capacity must be >= 1"):
+        TaskFIFO(capacity=0, feature_dim=2)
+
+
+def test_task_features_concatenate_projected_goals():
+    """task_features = [proj(ag), proj(g)] with optional goal-dimension projection."""
+    ag = np.array([[1.0, 2.0, 3.0]])
+    g = np.array([[4.0, 5.0, 6.0]])
+    np.testing.assert_array_equal(task_features(ag, g), [[1, 2, 3, 4, 5, 6]])
+    np.testing.assert_array_equal(task_features(ag, g, [0, 2]), [[1, 3, 4, 6]])
+    assert task_features(ag, g).dtype == np.float32
+
+
+# ---------------------------------------------------------------------------------------------- pickling
+def test_density_model_survives_pickle_round_trip():
+    """Flow, optimizer, normaliser and FIFO survive pickling: same scores now and after further identical training."""
+    model = trained_model(seed=3)
+    for _ in range(20):
+        model.train_step()
+    restored = pickle.loads(pickle.dumps(model))
+    points = np.random.default_rng(4).normal(size=(50, 2))
+    np.testing.assert_array_equal(model.log_density(points), restored.log_density(points))
+    np.testing.assert_array_equal(model.fifo.data, restored.fifo.data)
+    assert (model.fifo.pos, model.fifo.full, model.n_updates) == (restored.fifo.pos, restored.fifo.full, restored.n_updates)
+    np.testing.assert_array_equal(model.normalizer.mean, restored.normalizer.mean)
+    np.testing.assert_array_equal(model.normalizer.var, restored.normalizer.var)
+    assert len(restored.optimizer.state) == len(list(restored.flow.parameters()))
+    scores_before = restored.log_density(points)
+    for model_i in (model, restored):
+        np.random.seed(5)
+        th.manual_seed(5)
+        for _ in range(5):
+            model_i.train_step()
+    # the restored optimizer (with its Adam moments) still drives the restored flow
+    np.testing.assert_array_equal(model.log_density(points), restored.log_density(points))
+    assert not np.array_equal(restored.log_density(points), scores_before)
