@@ -39,8 +39,8 @@ from sb3_ve.density import TaskDensityModel, task_features
 VIRTUAL_GOAL_SELECTIONS = ("density", "uniform")
 RELABEL_DONES = ("keep", "success")
 _GOAL_KEYS = ("achieved_goal", "desired_goal")
-# Rounds of redrawing candidates that fell in the row's own episode before masking them out.
-_SAME_EPISODE_REDRAWS = 4
+# Rejection rounds for candidates that fell in their row's own episode, before the exact redraw.
+_REJECTION_ROUNDS = 2
 
 
 def check_goal_observation_space(observation_space: spaces.Space) -> spaces.Dict:
@@ -385,8 +385,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         uniformly among those inside ``(low * mean, high * mean)`` (App. A); a row with none in the
         band takes a uniform candidate and is counted as a fallback.
 
-        A row for which no other finished episode exists (only one in the buffer) keeps an actual
-        goal of its own episode; the returned mask says which rows are virtual, and the realized
+        A candidate that falls in the row's own episode is redrawn among the other episodes. A row
+        for which no other finished episode exists (only one in the buffer) keeps an actual goal of
+        its own episode; the returned mask says which rows are virtual, and the realized
         share is logged as ``train/virtual_fraction``.
 
         :param batch_indices: buffer positions of the rows
@@ -403,17 +404,20 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         cand = np.random.choice(valid_indices, size=(n, n_cand), replace=True)
         cand_batch, cand_env = np.unravel_index(cand, self.ep_length.shape)
         same_episode = (cand_env == env_indices[:, None]) & (self.ep_start[cand_batch, cand_env] == row_ep_start)
-        for _ in range(_SAME_EPISODE_REDRAWS):
-            n_same = int(same_episode.sum())
-            if n_same == 0:
+        # Cheap rejection rounds first (they resolve nearly every collision when the buffer holds many
+        # episodes), then an exact draw among the other episodes for what is left.
+        for _ in range(_REJECTION_ROUNDS):
+            if not same_episode.any():
                 break
-            redraw = np.random.choice(valid_indices, size=n_same, replace=True)
-            rb, re = np.unravel_index(redraw, self.ep_length.shape)
-            cand_batch[same_episode], cand_env[same_episode] = rb, re
+            redraw = np.random.choice(valid_indices, size=int(same_episode.sum()), replace=True)
+            redraw_batch, redraw_env = np.unravel_index(redraw, self.ep_length.shape)
+            cand_batch[same_episode], cand_env[same_episode] = redraw_batch, redraw_env
             rows = np.nonzero(same_episode)[0]
             same_episode[same_episode] = np.logical_and(
-                re == env_indices[rows], self.ep_start[rb, re] == row_ep_start[rows, 0]
+                redraw_env == env_indices[rows], self.ep_start[redraw_batch, redraw_env] == row_ep_start[rows, 0]
             )
+        if same_episode.any():
+            self._redraw_from_other_episodes(cand_batch, cand_env, same_episode, env_indices, row_ep_start[:, 0], valid_indices)
         usable = ~same_episode
         cand_goals = self.next_observations["achieved_goal"][cand_batch, cand_env]  # (n, n_cand, goal_dim)
 
@@ -448,6 +452,35 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                     "above two episode lengths to avoid this."
                 )
         return goals, is_virtual
+
+    def _redraw_from_other_episodes(
+        self,
+        cand_batch: np.ndarray,
+        cand_env: np.ndarray,
+        same_episode: np.ndarray,
+        row_env: np.ndarray,
+        row_ep_start: np.ndarray,
+        valid_indices: np.ndarray,
+    ) -> None:
+        """
+        Redraw, in place, the candidates that fell in their row's own episode, uniformly among the
+        valid transitions of the other episodes. An episode is identified by its env column and
+        start position. Entries of ``same_episode`` stay True only where no other episode exists.
+        """
+        valid_batch, valid_env = np.unravel_index(valid_indices, self.ep_length.shape)
+        valid_ep_start = self.ep_start[valid_batch, valid_env]
+        rows, cols = np.nonzero(same_episode)
+        episodes = np.stack([row_env[rows], row_ep_start[rows]], axis=1)
+        for env_idx, ep_start in np.unique(episodes, axis=0):
+            others = valid_indices[(valid_env != env_idx) | (valid_ep_start != ep_start)]
+            if len(others) == 0:
+                continue
+            of_episode = (episodes[:, 0] == env_idx) & (episodes[:, 1] == ep_start)
+            picked = np.random.choice(others, size=int(of_episode.sum()), replace=True)
+            picked_batch, picked_env = np.unravel_index(picked, self.ep_length.shape)
+            cand_batch[rows[of_episode], cols[of_episode]] = picked_batch
+            cand_env[rows[of_episode], cols[of_episode]] = picked_env
+            same_episode[rows[of_episode], cols[of_episode]] = False
 
     def density_filter(self, log_density: np.ndarray, usable: np.ndarray | None = None) -> np.ndarray:
         """

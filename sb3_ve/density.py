@@ -180,11 +180,25 @@ class TaskDensityModel:
         self.n_updates = 0
         #: number of steps skipped because the loss or the gradient was not finite
         self.n_nonfinite_steps = 0
+        #: number of pushed task rows dropped because they held a non-finite value
+        self.n_nonfinite_rows = 0
         self.clip_obs = 10.0
 
     def push(self, features: np.ndarray) -> None:
-        """Record trained tasks in ``B_l`` and update the running input statistics."""
+        """
+        Record trained tasks in ``B_l`` and update the running input statistics.
+
+        Rows with a non-finite entry are not tasks the flow can learn: they are dropped (and
+        counted in :attr:`n_nonfinite_rows`) so that they can poison neither the normaliser nor
+        the FIFO.
+        """
         features = np.asarray(features, dtype=np.float64)
+        finite = np.isfinite(features).all(axis=1)
+        if not finite.all():
+            self.n_nonfinite_rows += int((~finite).sum())
+            features = features[finite]
+        if len(features) == 0:
+            return
         self.normalizer.update(features)
         self.fifo.push(features)
 

@@ -214,12 +214,6 @@ def test_single_finished_episode_gives_actual_goals_not_virtual(filled_id_buffer
     assert logger.name_to_value["train/virtual_fraction"] == 0.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sb3_ve/buffers.py sample_virtual_goals: a candidate in the row's own episode is redrawn only "
-    "_SAME_EPISODE_REDRAWS=4 times, then the row silently gets an actual goal (and the 'need a second finished "
-    "episode' warning) although another finished episode exists: with 2 equal episodes ~1/32 of virtual rows.",
-)
 def test_two_finished_episodes_suffice_for_all_virtual_rows(filled_id_buffer):
     """With two finished episodes every virtual row can (and should) take a goal from the other one."""
     buffer, _ = filled_id_buffer(n_steps=25, virtual_fraction=0.4, virtual_goal_selection="uniform")

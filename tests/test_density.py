@@ -127,17 +127,13 @@ def trained_model(seed: int = 0) -> TaskDensityModel:
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.parametrize(("bad_value", "via"), [(np.nan, "push"), (np.inf, "push"), (-np.inf, "push"), (np.nan, "fifo")])
-def test_non_finite_features_skip_the_step_and_keep_parameters_finite(bad_value, via):
+@pytest.mark.parametrize("bad_value", [np.nan, np.inf, -np.inf])
+def test_non_finite_rows_in_the_fifo_skip_the_step_and_keep_parameters_finite(bad_value):
     """A non-finite batch is skipped (None), counted in n_nonfinite_steps, and never changes the parameters."""
     model = trained_model()
     before = [p.detach().clone() for p in model.flow.parameters()]
     n_updates = model.n_updates
-    bad = np.array([[bad_value, 0.0], [0.5, bad_value]] * 32)  # a quarter of the FIFO
-    if via == "push":
-        model.push(bad)  # FIFO and normaliser
-    else:
-        model.fifo.push(bad)  # FIFO only: the loss guard alone
+    model.fifo.push(np.array([[np.nan, 0.0], [0.5, np.nan]] * 32))  # FIFO only: the loss guard alone
     for i in range(5):
         assert model.train_step() is None
         assert model.n_nonfinite_steps == i + 1
@@ -146,10 +142,17 @@ def test_non_finite_features_skip_the_step_and_keep_parameters_finite(bad_value,
         assert th.isfinite(p).all()
         assert th.equal(p, q)
     assert all(th.isfinite(v).all() for s in model.optimizer.state.values() for v in s.values() if th.is_tensor(v))
-    if via == "fifo":
-        # once the bad rows are overwritten, training resumes
-        model.fifo.push(np.random.default_rng(1).normal(size=(256, 2)))
-        assert model.train_step() is not None and model.n_updates == n_updates + 1
+    # once the bad rows are overwritten, training resumes
+    model.fifo.push(np.random.default_rng(1).normal(size=(256, 2)))
+    assert model.train_step() is not None and model.n_updates == n_updates + 1
+    # rows pushed through push() are filtered before they reach the FIFO or the normaliser
+    mean, var = model.normalizer.mean.copy(), model.normalizer.var.copy()
+    model.push(np.array([[bad_value, 0.0], [0.5, bad_value], [0.1, 0.2]]))
+    assert model.n_nonfinite_rows == 2
+    assert np.isfinite(model.fifo.data).all()
+    assert np.isfinite(model.normalizer.mean).all() and not np.allclose(model.normalizer.mean, mean)
+    assert np.isfinite(model.normalizer.var).all() and model.normalizer.var.shape == var.shape
+    assert model.train_step() is not None
 
 
 def test_infinite_fifo_rows_are_clipped_not_propagated():
@@ -163,12 +166,6 @@ def test_infinite_fifo_rows_are_clipped_not_propagated():
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(
-    strict=True,
-    reason="sb3_ve/density.py TaskDensityModel.push updates the RunningMeanStd with non-finite rows: "
-    "one NaN/inf row makes normalizer.mean/var NaN forever, so every later step is skipped and "
-    "log_density is NaN even after the FIFO no longer holds the bad rows.",
-)
 def test_training_recovers_once_non_finite_rows_left_the_fifo():
     """After the FIFO has been refilled with finite rows, training and scoring work again."""
     model = trained_model()
