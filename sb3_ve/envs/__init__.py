@@ -1,5 +1,57 @@
-"""Goal-conditioned environments and wrappers for sb3-ve."""
+"""
+Goal-conditioned environments and wrappers for sb3-ve: the paper's tasks (§5.1, Fig. 3, App. F).
 
+Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.registration`
+(``sb3_ve/PointMaze-U-v0``, ``sb3_ve/AntMaze-W-FullState-Hardest-v0``, ...)::
+
+    import gymnasium as gym
+    import sb3_ve.envs  # noqa: F401  (registers the ids)
+
+    env = gym.make("sb3_ve/AntMaze-U-FullState-v0")
+    oracle = env.unwrapped.oracle_subgoal  # VESAC(subgoal_source="oracle", subgoal_oracle=oracle)
+
+* :mod:`sb3_ve.envs.maze_grid`: the U, S, W and Π maps, BFS distances, hardest tasks, U-maze sides,
+  oracle-subgoal midpoints;
+* :mod:`sb3_ve.envs.mazes`: :class:`PointMazeVEEnv`, :class:`AntMazeVEEnv` (gymnasium-robotics
+  subclasses) and :class:`MazeOracle` / :func:`make_maze_oracle`;
+* :mod:`sb3_ve.envs.wrappers`: :class:`MinusOneRewardWrapper` (1/0 sparse rewards to -1/0).
+"""
+
+from sb3_ve.envs.maze_grid import MAZE_MAPS, TASKS, U_MAZE_SIDES, MazeGrid
+from sb3_ve.envs.mazes import (
+    ANT_NOMINAL_OBSERVATION,
+    GOAL_TYPES,
+    AntMazeVEEnv,
+    MazeOracle,
+    PointMazeVEEnv,
+    make_maze_oracle,
+)
+from sb3_ve.envs.registration import (
+    ANT_MAZE_EPISODE_STEPS,
+    POINT_MAZE_EPISODE_STEPS,
+    maze_env_id,
+    maze_env_ids,
+    register_envs,
+)
 from sb3_ve.envs.wrappers import MinusOneRewardWrapper
 
-__all__ = ["MinusOneRewardWrapper"]
+register_envs()
+
+__all__ = [
+    "ANT_MAZE_EPISODE_STEPS",
+    "ANT_NOMINAL_OBSERVATION",
+    "GOAL_TYPES",
+    "MAZE_MAPS",
+    "POINT_MAZE_EPISODE_STEPS",
+    "TASKS",
+    "U_MAZE_SIDES",
+    "AntMazeVEEnv",
+    "MazeGrid",
+    "MazeOracle",
+    "MinusOneRewardWrapper",
+    "PointMazeVEEnv",
+    "make_maze_oracle",
+    "maze_env_id",
+    "maze_env_ids",
+    "register_envs",
+]

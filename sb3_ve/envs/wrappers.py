@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 
 
-class MinusOneRewardWrapper(gym.Wrapper):
+class MinusOneRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
     Convert sparse 1/0 goal rewards (gymnasium-robotics mazes) to the paper's convention (§3.1).
 
@@ -20,9 +20,15 @@ class MinusOneRewardWrapper(gym.Wrapper):
     :param env: a goal-conditioned env whose sparse reward is ``success_reward`` at the goal and 0 elsewhere
     :param success_reward: the wrapped env's reward at the goal
     :param terminate_on_success: end the episode (``terminated=True``) on the step that reaches the goal
+
+    It records its arguments (:class:`gymnasium.utils.RecordConstructorArgs`), so it can be a registered
+    id's ``additional_wrappers`` entry and ``gym.make(env.spec)`` re-creates a wrapped env.
     """
 
     def __init__(self, env: gym.Env, success_reward: float = 1.0, terminate_on_success: bool = False):
+        gym.utils.RecordConstructorArgs.__init__(
+            self, success_reward=success_reward, terminate_on_success=terminate_on_success
+        )
         super().__init__(env)
         self.success_reward = float(success_reward)
         self.terminate_on_success = terminate_on_success
@@ -38,3 +44,4 @@ class MinusOneRewardWrapper(gym.Wrapper):
         if self.terminate_on_success and reward == 0.0:
             terminated = True
         return obs, reward, terminated, truncated, info
+

@@ -1,0 +1,104 @@
+"""
+Gymnasium ids of the paper's tasks, registered when :mod:`sb3_ve.envs` is imported.
+
+Mazes (``{Agent}`` is ``PointMaze`` or ``AntMaze``, ``{M}`` one of ``U``, ``S``, ``W``, ``Pi``):
+
+============================================  ===============================================
+id                                            task distribution (``task``)
+============================================  ===============================================
+``sb3_ve/{Agent}-{M}-v0``                     training: uniform random start and goal, xy goals
+``sb3_ve/{Agent}-{M}-FullState-v0``           the same with full-state goals (paper §5.1)
+``sb3_ve/{Agent}-{M}[-FullState]-Hardest-v0`` evaluation: the hardest task
+``sb3_ve/{Agent}-U[-FullState]-Constrained-v0`` constrained training: same-side tasks (Fig. 8)
+``sb3_ve/{Agent}-U[-FullState]-CrossSide-v0`` constrained evaluation: cross-side tasks (Fig. 8)
+============================================  ===============================================
+
+All follow the paper's reward convention, -1 per step until the goal and 0 at it (paper §3.1): the
+maze ids wrap gymnasium-robotics' 1/0 envs in :class:`~sb3_ve.envs.wrappers.MinusOneRewardWrapper`
+(an ``additional_wrappers`` entry, outermost, so ``env.compute_reward`` works on the made env).
+Any constructor argument can be passed to ``gym.make``, e.g. ``gym.make("sb3_ve/AntMaze-U-v0",
+task="hardest", terminate_on_success=True)``.
+
+Episode lengths (``max_episode_steps``): 600 for the Ant on every maze (paper App. F.3); for the
+point mass 50 steps per cell of the hardest task's shortest path, :data:`POINT_MAZE_EPISODE_STEPS`
+(U 300 = gymnasium-robotics' ``PointMaze_UMaze-v3``, S 800, W 700, Pi 700): about 2.5 times the
+steps a waypoint controller along the shortest path needs for the hardest task.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+from gymnasium.envs.registration import WrapperSpec
+
+from sb3_ve.envs.wrappers import MinusOneRewardWrapper
+
+MAZES = ("U", "S", "W", "Pi")
+#: Ant episodes last 600 steps on every maze (paper App. F.3)
+ANT_MAZE_EPISODE_STEPS = 600
+#: point-mass episode lengths: 50 steps per cell of the hardest task's shortest path (6, 16, 14, 14 cells)
+POINT_MAZE_EPISODE_STEPS = {"U": 300, "S": 800, "W": 700, "Pi": 700}
+
+_ENTRY_POINTS = {"PointMaze": "sb3_ve.envs.mazes:PointMazeVEEnv", "AntMaze": "sb3_ve.envs.mazes:AntMazeVEEnv"}
+_TASK_SUFFIXES = {"uniform": "", "hardest": "-Hardest", "same_side": "-Constrained", "cross_side": "-CrossSide"}
+_MINUS_ONE = WrapperSpec(
+    name=MinusOneRewardWrapper.class_name(),
+    entry_point=f"{MinusOneRewardWrapper.__module__}:{MinusOneRewardWrapper.__name__}",
+    kwargs={"success_reward": 1.0, "terminate_on_success": False},
+)
+
+
+def maze_env_id(agent: str = "PointMaze", maze: str = "U", goal_type: str = "xy", task: str = "uniform") -> str:
+    """
+    Registered id of a maze task.
+
+    :param agent: ``"PointMaze"`` or ``"AntMaze"``
+    :param maze: ``"U"``, ``"S"``, ``"W"`` or ``"Pi"``
+    :param goal_type: ``"xy"`` or ``"full_state"``
+    :param task: ``"uniform"``, ``"hardest"``, or for the U-maze ``"same_side"`` / ``"cross_side"``
+    :return: e.g. ``"sb3_ve/AntMaze-U-FullState-Hardest-v0"``
+    """
+    if agent not in _ENTRY_POINTS:
+        raise ValueError(f"Unknown agent {agent!r}: expected one of {sorted(_ENTRY_POINTS)}.")
+    if maze not in MAZES:
+        raise ValueError(f"Unknown maze {maze!r}: expected one of {MAZES}.")
+    if goal_type not in ("xy", "full_state"):
+        raise ValueError(f"Unknown goal_type {goal_type!r}: expected 'xy' or 'full_state'.")
+    if task not in _TASK_SUFFIXES:
+        raise ValueError(f"Unknown task {task!r}: expected one of {tuple(_TASK_SUFFIXES)}.")
+    if task in ("same_side", "cross_side") and maze != "U":
+        raise ValueError(f"Task {task!r} exists for the U-maze only (paper Fig. 8), got maze {maze!r}.")
+    goal = "-FullState" if goal_type == "full_state" else ""
+    return f"sb3_ve/{agent}-{maze}{goal}{_TASK_SUFFIXES[task]}-v0"
+
+
+def maze_env_ids() -> list[str]:
+    """All registered maze ids."""
+    ids = []
+    for agent in _ENTRY_POINTS:
+        for maze in MAZES:
+            for goal_type in ("xy", "full_state"):
+                tasks = ("uniform", "hardest", "same_side", "cross_side") if maze == "U" else ("uniform", "hardest")
+                ids += [maze_env_id(agent, maze, goal_type, task) for task in tasks]
+    return ids
+
+
+def _register(env_id: str, **kwargs) -> None:
+    if env_id not in gym.registry:
+        gym.register(env_id, **kwargs)
+
+
+def register_envs() -> None:
+    """Register all ids (idempotent: ids already registered are left as they are)."""
+    for agent, entry_point in _ENTRY_POINTS.items():
+        for maze in MAZES:
+            steps = ANT_MAZE_EPISODE_STEPS if agent == "AntMaze" else POINT_MAZE_EPISODE_STEPS[maze]
+            for goal_type in ("xy", "full_state"):
+                tasks = ("uniform", "hardest", "same_side", "cross_side") if maze == "U" else ("uniform", "hardest")
+                for task in tasks:
+                    _register(
+                        maze_env_id(agent, maze, goal_type, task),
+                        entry_point=entry_point,
+                        kwargs={"maze": maze, "task": task, "goal_type": goal_type},
+                        max_episode_steps=steps,
+                        additional_wrappers=(_MINUS_ONE,),
+                    )
