@@ -240,6 +240,7 @@ def test_time_limits():
 def test_all_ids_registered_and_made():
     ids = maze_env_ids()
     assert len(ids) == 40 and len(set(ids)) == 40
+    assert "sb3_ve/Reacher7DoF-v0" in gym.registry
     for env_id in ids:
         assert env_id in gym.registry
         if env_id.startswith("sb3_ve/PointMaze"):  # the Ant ids share the code; one is made above

@@ -2,7 +2,7 @@
 Goal-conditioned environments and wrappers for sb3-ve: the paper's tasks (§5.1, Fig. 3, App. F).
 
 Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.registration`
-(``sb3_ve/PointMaze-U-v0``, ``sb3_ve/AntMaze-W-FullState-Hardest-v0``, ...)::
+(``sb3_ve/PointMaze-U-v0``, ``sb3_ve/AntMaze-W-FullState-Hardest-v0``, ``sb3_ve/Reacher7DoF-v0``, ...)::
 
     import gymnasium as gym
     import sb3_ve.envs  # noqa: F401  (registers the ids)
@@ -14,7 +14,9 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
   oracle-subgoal midpoints;
 * :mod:`sb3_ve.envs.mazes`: :class:`PointMazeVEEnv`, :class:`AntMazeVEEnv` (gymnasium-robotics
   subclasses) and :class:`MazeOracle` / :func:`make_maze_oracle`;
-* :mod:`sb3_ve.envs.wrappers`: :class:`MinusOneRewardWrapper` (1/0 sparse rewards to -1/0).
+* :mod:`sb3_ve.envs.reacher`: :class:`Reacher7DoFEnv` on gymnasium's Pusher arm;
+* :mod:`sb3_ve.envs.wrappers`: :class:`MinusOneRewardWrapper` (1/0 sparse rewards to -1/0) and
+  :class:`GoalMethodsWrapper` (``compute_reward`` on the outermost wrapper).
 """
 
 from sb3_ve.envs.maze_grid import MAZE_MAPS, TASKS, U_MAZE_SIDES, MazeGrid
@@ -26,6 +28,7 @@ from sb3_ve.envs.mazes import (
     PointMazeVEEnv,
     make_maze_oracle,
 )
+from sb3_ve.envs.reacher import Reacher7DoFEnv
 from sb3_ve.envs.registration import (
     ANT_MAZE_EPISODE_STEPS,
     POINT_MAZE_EPISODE_STEPS,
@@ -33,7 +36,7 @@ from sb3_ve.envs.registration import (
     maze_env_ids,
     register_envs,
 )
-from sb3_ve.envs.wrappers import MinusOneRewardWrapper
+from sb3_ve.envs.wrappers import GoalMethodsWrapper, MinusOneRewardWrapper
 
 register_envs()
 
@@ -46,10 +49,12 @@ __all__ = [
     "TASKS",
     "U_MAZE_SIDES",
     "AntMazeVEEnv",
+    "GoalMethodsWrapper",
     "MazeGrid",
     "MazeOracle",
     "MinusOneRewardWrapper",
     "PointMazeVEEnv",
+    "Reacher7DoFEnv",
     "make_maze_oracle",
     "maze_env_id",
     "maze_env_ids",

@@ -23,6 +23,10 @@ Episode lengths (``max_episode_steps``): 600 for the Ant on every maze (paper Ap
 point mass 50 steps per cell of the hardest task's shortest path, :data:`POINT_MAZE_EPISODE_STEPS`
 (U 300 = gymnasium-robotics' ``PointMaze_UMaze-v3``, S 800, W 700, Pi 700): about 2.5 times the
 steps a waypoint controller along the shortest path needs for the hardest task.
+
+``sb3_ve/Reacher7DoF-v0``: :class:`~sb3_ve.envs.reacher.Reacher7DoFEnv`, 100 steps (paper App. F.1),
+-1/0 rewards natively; :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper` outermost exposes its
+``compute_reward``.
 """
 
 from __future__ import annotations
@@ -30,13 +34,14 @@ from __future__ import annotations
 import gymnasium as gym
 from gymnasium.envs.registration import WrapperSpec
 
-from sb3_ve.envs.wrappers import MinusOneRewardWrapper
+from sb3_ve.envs.wrappers import GoalMethodsWrapper, MinusOneRewardWrapper
 
 MAZES = ("U", "S", "W", "Pi")
 #: Ant episodes last 600 steps on every maze (paper App. F.3)
 ANT_MAZE_EPISODE_STEPS = 600
 #: point-mass episode lengths: 50 steps per cell of the hardest task's shortest path (6, 16, 14, 14 cells)
 POINT_MAZE_EPISODE_STEPS = {"U": 300, "S": 800, "W": 700, "Pi": 700}
+REACHER_EPISODE_STEPS = 100
 
 _ENTRY_POINTS = {"PointMaze": "sb3_ve.envs.mazes:PointMazeVEEnv", "AntMaze": "sb3_ve.envs.mazes:AntMazeVEEnv"}
 _TASK_SUFFIXES = {"uniform": "", "hardest": "-Hardest", "same_side": "-Constrained", "cross_side": "-CrossSide"}
@@ -44,6 +49,11 @@ _MINUS_ONE = WrapperSpec(
     name=MinusOneRewardWrapper.class_name(),
     entry_point=f"{MinusOneRewardWrapper.__module__}:{MinusOneRewardWrapper.__name__}",
     kwargs={"success_reward": 1.0, "terminate_on_success": False},
+)
+_GOAL_METHODS = WrapperSpec(
+    name=GoalMethodsWrapper.class_name(),
+    entry_point=f"{GoalMethodsWrapper.__module__}:{GoalMethodsWrapper.__name__}",
+    kwargs={},
 )
 
 
@@ -102,3 +112,9 @@ def register_envs() -> None:
                         max_episode_steps=steps,
                         additional_wrappers=(_MINUS_ONE,),
                     )
+    _register(
+        "sb3_ve/Reacher7DoF-v0",
+        entry_point="sb3_ve.envs.reacher:Reacher7DoFEnv",
+        max_episode_steps=REACHER_EPISODE_STEPS,
+        additional_wrappers=(_GOAL_METHODS,),
+    )

@@ -45,3 +45,31 @@ class MinusOneRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             terminated = True
         return obs, reward, terminated, truncated, info
 
+
+class GoalMethodsWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """
+    Expose the wrapped goal env's ``compute_reward``, ``compute_terminated`` and ``compute_truncated``.
+
+    Gymnasium >= 1.0 wrappers do not forward attributes, so after ``gym.make`` (``TimeLimit`` outermost)
+    ``env.compute_reward`` is missing; SB3's ``check_env`` and code that relabels goals call it on the
+    env they are given. Outermost on a registered id (``additional_wrappers``), this wrapper makes
+    them work. It changes nothing else (VecEnvs reach the methods through ``get_wrapper_attr`` anyway).
+
+    :param env: a goal-conditioned env (dict observation with ``achieved_goal`` and ``desired_goal``)
+    """
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        super().__init__(env)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
+        """The wrapped env's vectorised reward."""
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
+
+    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
+        """The wrapped env's termination."""
+        return self.env.get_wrapper_attr("compute_terminated")(achieved_goal, desired_goal, info)
+
+    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> Any:
+        """The wrapped env's truncation."""
+        return self.env.get_wrapper_attr("compute_truncated")(achieved_goal, desired_goal, info)
