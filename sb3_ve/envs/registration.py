@@ -3,15 +3,13 @@ Gymnasium ids of the paper's tasks, registered when :mod:`sb3_ve.envs` is import
 
 Mazes (``{Agent}`` is ``PointMaze`` or ``AntMaze``, ``{M}`` one of ``U``, ``S``, ``W``, ``Pi``):
 
-============================================  ===============================================
-id                                            task distribution (``task``)
-============================================  ===============================================
-``sb3_ve/{Agent}-{M}-v0``                     training: uniform random start and goal, xy goals
-``sb3_ve/{Agent}-{M}-FullState-v0``           the same with full-state goals (paper §5.1)
-``sb3_ve/{Agent}-{M}[-FullState]-Hardest-v0`` evaluation: the hardest task
-``sb3_ve/{Agent}-U[-FullState]-Constrained-v0`` constrained training: same-side tasks (Fig. 8)
-``sb3_ve/{Agent}-U[-FullState]-CrossSide-v0`` constrained evaluation: cross-side tasks (Fig. 8)
-============================================  ===============================================
+* ``sb3_ve/{Agent}-{M}-v0``: training tasks, uniform random start and goal cells, xy goals
+  (``task="uniform"``, ``goal_type="xy"``);
+* ``sb3_ve/{Agent}-{M}-FullState-v0``: the same with full-state goals (paper §5.1, ``goal_type="full_state"``);
+* ``sb3_ve/{Agent}-{M}[-FullState]-Hardest-v0``: evaluation on the hardest task (``task="hardest"``);
+* ``sb3_ve/{Agent}-U[-FullState]-Constrained-v0``: constrained training, same-side tasks only
+  (paper Fig. 8, ``task="same_side"``);
+* ``sb3_ve/{Agent}-U[-FullState]-CrossSide-v0``: constrained evaluation, cross-side tasks (``task="cross_side"``).
 
 All follow the paper's reward convention, -1 per step until the goal and 0 at it (paper §3.1): the
 maze ids wrap gymnasium-robotics' 1/0 envs in :class:`~sb3_ve.envs.wrappers.MinusOneRewardWrapper`
