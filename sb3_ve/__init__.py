@@ -8,6 +8,7 @@ The paper's three parts, one place each:
 * subgoal-conditioned imitation: ``VESAC._imitation_kl`` in :mod:`sb3_ve.vesac.vesac`.
 """
 
+from sb3_ve import envs  # noqa: F401  (registers the sb3_ve/... gymnasium ids)
 from sb3_ve.buffers import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
 from sb3_ve.density import TaskDensityModel
 from sb3_ve.version import __version__

@@ -456,8 +456,9 @@ class VESAC(SAC):
             costs = self.subgoal_cost(obs, th.cat([subgoal_mean.detach()[:, None], candidates], dim=1))  # (B, 1 + C)
             mean_cost, candidate_costs = costs[:, 0], costs[:, 1:]
             best = candidate_costs.argmin(dim=1)
-            target = candidates[th.arange(batch), best]  # (B, k, S)
-            advantage = mean_cost - candidate_costs[th.arange(batch), best]
+            rows = th.arange(batch, device=best.device)
+            target = candidates[rows, best]  # (B, k, S)
+            advantage = mean_cost - candidate_costs[rows, best]
             if self.subgoal_weighting == "softmax":
                 weights = th.softmax(advantage / self.subgoal_temperature, dim=0)
             else:
