@@ -1,5 +1,5 @@
 """
-Train VESAC (virtual goals + curriculum + subgoal imitation) on gymnasium-robotics' PointMaze U.
+Train VESAC (virtual goals + curriculum + subgoal imitation) on the point-mass U maze (``sb3_ve/PointMaze-U-v0``).
 
 Usage::
 
@@ -17,19 +17,15 @@ import json
 import os
 
 import gymnasium as gym
-import gymnasium_robotics
 import torch as th
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
-from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.evaluation import goal_success_rate
-
-gym.register_envs(gymnasium_robotics)
 
 
 def make_env() -> gym.Env:
-    # gymnasium-robotics mazes reward 1 at the goal and 0 elsewhere; VE assumes -1 per step, 0 at the goal.
-    return MinusOneRewardWrapper(gym.make("PointMaze_UMaze-v3", max_episode_steps=100))
+    # gymnasium-robotics' PointMaze on the U grid, random start and goal cells, rewards -1 per step until the goal
+    return gym.make("sb3_ve/PointMaze-U-v0")
 
 
 def main() -> None:
@@ -37,6 +33,7 @@ def main() -> None:
     parser.add_argument("--timesteps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=str, default="runs/vesac_pointmaze_u")
+    parser.add_argument("--eval-episodes", type=int, default=50, help="random-task episodes of the final evaluation")
     parser.add_argument("--no-progress-bar", action="store_true")
     args = parser.parse_args()
     th.set_num_threads(1)  # torch with 2 threads is slow and erratic on small VMs
@@ -58,7 +55,7 @@ def main() -> None:
     result = {
         "timesteps": args.timesteps,
         "seed": args.seed,
-        "success_rate_random_tasks": goal_success_rate(model, make_env(), n_episodes=50),
+        "success_rate_random_tasks": goal_success_rate(model, make_env(), n_episodes=args.eval_episodes),
     }
     with open(os.path.join(args.out, "evaluation.json"), "w") as file:
         json.dump(result, file, indent=2)
