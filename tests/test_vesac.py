@@ -89,6 +89,10 @@ def test_distance_and_subgoal_cost():
         q = th.cat(model.critic(full, model.actor(full, deterministic=True)), dim=1).min(dim=1)[0]
     assert th.allclose(dist, -q.clamp(-100.0, 0.0))
     assert (dist >= 0).all() and (dist <= 100).all()
+    # another convention through value_bounds: distance = v_max - clamp(V), zero at v_max
+    model._v_min, model._v_max = -50.0, -10.0
+    assert th.allclose(model.distance(state, obs["desired_goal"].float()), -10.0 - q.clamp(-50.0, -10.0))
+    model._v_min, model._v_max = -100.0, 0.0
     # cost of a subgoal sequence = ||[|V(s, sg)|, |V(sg, g)|]||_inf for k = 1
     subgoal = th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float()[th.randperm(16)]
     cost = model.subgoal_cost(obs, subgoal[:, None, None])[:, 0]

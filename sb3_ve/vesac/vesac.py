@@ -111,8 +111,9 @@ class VESAC(SAC):
         np.ndarray) -> np.ndarray`` returning one subgoal state ``[observation, achieved_goal]``
         per row (batch, state_dim) or k of them (batch, k, state_dim); needed for "oracle"
     :param value_bounds: (v_min, v_max) clamp of V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g) when
-        used as a distance. None checks that the env follows the -1/0 reward convention and uses
-        (-1 / (1 - gamma), 0)
+        used as a distance ``v_max - V``. None checks that the env follows the -1/0 reward
+        convention and uses (-1 / (1 - gamma), 0), so that the distance is |V|. For another sparse
+        convention give the bounds of V, e.g. (0, 1 / (1 - gamma)) for rewards 1 at the goal, 0 elsewhere
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation
     :param verbose: Verbosity level
@@ -408,6 +409,9 @@ class VESAC(SAC):
         """
         Discounted distance |V(s, g)| with V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g), clamped to ``value_bounds``.
 
+        Computed as ``v_max - clamp(V, v_min, v_max)``: with the paper's convention (v_max = 0) this is
+        exactly |V|, and with ``value_bounds`` for another convention it stays >= 0, zero at the goal.
+
         :param state: ``observation`` and ``achieved_goal`` tensors (n, ...)
         :param goal: goals (n, goal_dim)
         :return: (n,) distances
@@ -415,7 +419,7 @@ class VESAC(SAC):
         obs = VESACPolicy.goal_conditioned_obs(state, goal)
         actions = self.actor(obs, deterministic=True)
         value = th.min(th.cat(self.critic(obs, actions), dim=1), dim=1)[0]
-        return -value.clamp(self._v_min, self._v_max)
+        return self._v_max - value.clamp(self._v_min, self._v_max)
 
     def subgoal_cost(self, obs: dict[str, th.Tensor], subgoals: th.Tensor) -> th.Tensor:
         """
