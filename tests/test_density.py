@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch as th
 from nflows.transforms.coupling import AffineCouplingTransform
-from scipy.special import logsumexp
 
 import sb3_ve.density as density_module
 from sb3_ve.density import BoundedAffineCouplingTransform, TaskDensityModel, TaskFIFO, build_real_nvp, task_features
@@ -25,7 +24,7 @@ def sample_mixture(rng: np.random.Generator, n: int) -> np.ndarray:
 def mixture_log_pdf(x: np.ndarray) -> np.ndarray:
     """Exact log density of the equal-weight isotropic Gaussian mixture."""
     sq = ((x[:, None, :] - MEANS[None]) ** 2).sum(-1)
-    return logsumexp(-sq / (2 * STD**2) - np.log(2 * np.pi * STD**2), axis=1) - np.log(len(MEANS))
+    return np.logaddexp.reduce(-sq / (2 * STD**2) - np.log(2 * np.pi * STD**2), axis=1) - np.log(len(MEANS))
 
 
 def log_density_in_data_space(model: TaskDensityModel, x: np.ndarray) -> np.ndarray:
