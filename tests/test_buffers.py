@@ -8,14 +8,16 @@ import warnings
 import numpy as np
 import pytest
 import torch as th
-from conftest import ENV_ID_OFFSET, collect, make_buffer, make_id_env, make_maze_vec_env
+from conftest import ENV_ID_OFFSET, IdGoalEnv, collect, make_buffer, make_id_env, make_maze_vec_env
 from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
+from sb3_ve.envs import MinusOneRewardWrapper
 
 # IdGoalEnv's episodes last MAX_STEPS steps; N_STEPS leaves episodes 0..6 finished and episode 7 unfinished.
 MAX_STEPS = 10
@@ -767,3 +769,37 @@ def test_logger_callback_requires_ve_buffer():
     )
     with pytest.raises(TypeError, match="replay_buffer_class=VirtualExperienceReplayBuffer"):
         model.learn(5, callback=VirtualExperienceLoggerCallback())
+
+
+# ---------------------------------------------------------------------------------------------- copy_info_dict
+class InfoRewardEnv:
+    """Factory of IdGoalEnvs whose reward reads ``info["bonus"]`` (= the episode id) when present."""
+
+    @staticmethod
+    def make(env_id: int = 0):
+        class _Env(IdGoalEnv):
+            def step(self, action):
+                obs, reward, terminated, truncated, _ = super().step(action)
+                return obs, reward, terminated, truncated, {"bonus": float(self.episode_id)}
+
+            def compute_reward(self, achieved_goal, desired_goal, info):
+                base = super().compute_reward(achieved_goal, desired_goal, info)
+                infos = [info] if isinstance(info, dict) else list(info)
+                return base + np.array([i.get("bonus", 0.0) for i in infos]).reshape(np.shape(base))
+
+        return MinusOneRewardWrapper(TimeLimit(_Env(env_id=env_id), max_episode_steps=10))
+
+
+@pytest.mark.parametrize("copy_info_dict", [True, False])
+def test_copy_info_dict_passes_stored_infos_to_compute_reward(copy_info_dict):
+    """With copy_info_dict, relabeled rewards use each transition's own stored info dict; without, empty dicts."""
+    vec_env = DummyVecEnv([InfoRewardEnv.make])
+    buffer = make_buffer(vec_env, copy_info_dict=copy_info_dict, virtual_fraction=0.4, virtual_goal_selection="uniform")
+    collect(buffer, vec_env, 75)
+    rows = as_numpy(buffer.sample(200))
+    relabeled = slice(row_slices(buffer, 200)[0].stop, 200)
+    reached = (np.abs(rows["next_ag"][relabeled, 1] - rows["obs_dg"][relabeled, 1]) < 0.5).astype(np.float32)
+    bonus = rows["next_ag"][relabeled, 0] if copy_info_dict else 0.0  # the row's own episode id
+    np.testing.assert_allclose(rows["rewards"][relabeled], reached + bonus - 1.0)
+    # episode ids >= 1 make rewards positive only when the infos reach compute_reward
+    assert bool((rows["rewards"][relabeled] > 0).any()) == copy_info_dict
