@@ -289,7 +289,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         Keys: ``train/virtual_fraction`` (realized share of virtual-goal rows),
         ``train/density_fallback_rate`` (share of scored virtual rows with no in-band candidate,
         including all rows before the flow is warmed up), ``train/density_loss`` (flow NLL),
-        ``train/density_updates`` and ``train/density_nonfinite_steps``.
+        ``train/density_updates``, ``train/density_nonfinite_steps`` (skipped flow steps) and
+        ``train/density_nonfinite_rows`` (dropped task rows).
 
         :param logger: the SB3 logger
         """
@@ -302,6 +303,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             logger.record("train/density_loss", float(np.mean(self._density_losses)))
         logger.record("train/density_updates", self.density.n_updates)
         logger.record("train/density_nonfinite_steps", self.density.n_nonfinite_steps)
+        logger.record("train/density_nonfinite_rows", self.density.n_nonfinite_rows)
         self._reset_stats()
 
     @property
