@@ -29,7 +29,7 @@ from nflows.transforms.base import CompositeTransform
 from nflows.transforms.coupling import AffineCouplingTransform
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-#: Per-layer bound on |log scale| of :class:`BoundedAffineCouplingTransform`.
+#: Per-layer bound on ``|log scale|`` of :class:`BoundedAffineCouplingTransform`.
 #: Each coupling layer can contract or expand a coordinate by at most ``exp(3) ~ 20``.
 DEFAULT_LOG_SCALE_BOUND = 3.0
 
@@ -48,7 +48,7 @@ class BoundedAffineCouplingTransform(AffineCouplingTransform):
 
     :param mask: coupling mask, as in nflows (entries > 0 are transformed)
     :param transform_net_create_fn: ``(in_features, out_features) -> nn.Module``
-    :param log_scale_bound: bound ``b`` on |log scale| per layer
+    :param log_scale_bound: bound ``b`` on ``|log scale|`` per layer
     """
 
     def __init__(self, mask: th.Tensor, transform_net_create_fn: Any, log_scale_bound: float = DEFAULT_LOG_SCALE_BOUND):
@@ -79,7 +79,7 @@ def build_real_nvp(
     :param hidden_features: width of each coupling network
     :param num_layers: number of coupling layers (pairs of layers cover every coordinate once)
     :param num_blocks_per_layer: residual blocks in each coupling network
-    :param log_scale_bound: per-layer bound on |log scale|, see :class:`BoundedAffineCouplingTransform`
+    :param log_scale_bound: per-layer bound on ``|log scale|``, see :class:`BoundedAffineCouplingTransform`
     :return: the flow
     """
     if features < 2:
@@ -149,7 +149,7 @@ class TaskDensityModel:
     :param learning_rate: Adam learning rate (paper: 1e-3)
     :param hidden_features: width of the coupling networks
     :param num_layers: number of coupling layers
-    :param log_scale_bound: per-layer bound on |log scale| (see :class:`BoundedAffineCouplingTransform`)
+    :param log_scale_bound: per-layer bound on ``|log scale|`` (see :class:`BoundedAffineCouplingTransform`)
     :param max_grad_norm: gradient clipping of the flow's parameters
     :param device: torch device of the flow
     """

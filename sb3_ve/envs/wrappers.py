@@ -12,7 +12,7 @@ class MinusOneRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
     Convert sparse 1/0 goal rewards (gymnasium-robotics mazes) to the paper's convention (§3.1).
 
-    The paper (and VESAC's distance |V(s, g)|) assumes a reward of -1 per step until the goal and 0
+    The paper (and VESAC's distance ``|V(s, g)|``) assumes a reward of -1 per step until the goal and 0
     at the goal, so that ``V`` lies in ``[-1 / (1 - gamma), 0]``. This wrapper subtracts
     ``success_reward`` from both the step reward and the vectorised ``compute_reward`` (which
     replay buffers call when relabeling), so 1 -> 0 and 0 -> -1.

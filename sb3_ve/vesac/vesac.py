@@ -112,7 +112,7 @@ class VESAC(SAC):
         per row (batch, state_dim) or k of them (batch, k, state_dim); needed for "oracle"
     :param value_bounds: (v_min, v_max) clamp of V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g) when
         used as a distance ``v_max - V``. None checks that the env follows the -1/0 reward
-        convention and uses (-1 / (1 - gamma), 0), so that the distance is |V|. For another sparse
+        convention and uses (-1 / (1 - gamma), 0), so that the distance is ``|V|``. For another sparse
         convention give the bounds of V, e.g. (0, 1 / (1 - gamma)) for rewards 1 at the goal, 0 elsewhere
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation
@@ -293,7 +293,7 @@ class VESAC(SAC):
         self.subgoal_net = self.policy.subgoal_net
 
     def _check_reward_convention(self, env: VecEnv) -> None:
-        """Check r = -1 per step until the goal, 0 at the goal (§3.1), on which |V| as a distance rests."""
+        """Check r = -1 per step until the goal, 0 at the goal (§3.1), on which ``|V|`` as a distance rests."""
         goal_space = self.observation_space.spaces["desired_goal"]  # type: ignore[attr-defined]
         assert isinstance(goal_space, spaces.Box)
         goals = np.stack([goal_space.sample() for _ in range(8)])
@@ -407,10 +407,10 @@ class VESAC(SAC):
     @th.no_grad()
     def distance(self, state: dict[str, th.Tensor], goal: th.Tensor) -> th.Tensor:
         """
-        Discounted distance |V(s, g)| with V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g), clamped to ``value_bounds``.
+        Discounted distance ``|V(s, g)|`` with V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g), clamped to ``value_bounds``.
 
         Computed as ``v_max - clamp(V, v_min, v_max)``: with the paper's convention (v_max = 0) this is
-        exactly |V|, and with ``value_bounds`` for another convention it stays >= 0, zero at the goal.
+        exactly ``|V|``, and with ``value_bounds`` for another convention it stays >= 0, zero at the goal.
 
         :param state: ``observation`` and ``achieved_goal`` tensors (n, ...)
         :param goal: goals (n, goal_dim)
@@ -423,7 +423,7 @@ class VESAC(SAC):
 
     def subgoal_cost(self, obs: dict[str, th.Tensor], subgoals: th.Tensor) -> th.Tensor:
         """
-        d(s, {sg}_k, g) = || [|V(s, sg_1)|, |V(sg_1, sg_2)|, ..., |V(sg_k, g)|] ||_p (Eq. 6-7).
+        ``d(s, {sg}_k, g) = || [|V(s, sg_1)|, |V(sg_1, sg_2)|, ..., |V(sg_k, g)|] ||_p`` (Eq. 6-7).
 
         All k + 1 legs of all sequences are evaluated in one batched actor and critic pass.
 
