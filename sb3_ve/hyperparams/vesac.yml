@@ -1,0 +1,98 @@
+# RL Zoo hyperparameters of VESAC (python -m sb3_ve.train --algo vesac --env <id>).
+#
+# Values are the paper's (Table 1, App. H) where they fit: learning rate 1e-3 (actor and critic),
+# subgoal learning rate 1e-4, buffer 1e6, gamma 0.99, tau 5e-3, [256, 256] networks,
+# actual:virtual goals 0.5:0.5 (virtual_fraction 0.4 of HER's 0.8 relabeled share), alpha
+# (imitation_coef) 0.1, flow batch 1024 and learning rate 1e-3 (the buffer's defaults).
+#
+# Scaled down for CPU (marked "CPU" below): the batch size (paper: 2048 AntMaze, 1024 Reacher) and
+# the budgets. On a 2-core CPU, SB3 SAC+HER runs PointMaze at ~80 env steps/s with batch 256 and
+# ~10 with batch 2048; VESAC is ~2.5x slower per step than SAC+HER (~30 env steps/s at batch 256).
+# learning_starts exceeds two episodes, so that virtual goals (from another finished episode) exist.
+# Full-state goals: the task density uses the goal's xy only (task_feature_indices [0, 1]), as the
+# authors' code does.
+
+# ---------------------------------------------------------------- PointMaze (point mass, xy goals)
+sb3_ve/PointMaze-U-v0: &point-xy
+  n_timesteps: !!float 1e5            # CPU budget (~1 h of VESAC at batch 256)
+  policy: MultiInputPolicy
+  learning_rate: !!float 1e-3
+  buffer_size: 1000000
+  batch_size: 256                     # CPU: paper 2048 (AntMaze)
+  learning_starts: 1000               # authors' code 10k; CPU budget (U episodes: 300 steps)
+  gamma: 0.99
+  tau: 0.005
+  subgoal_learning_rate: !!float 1e-4
+  imitation_coef: 0.1
+  replay_buffer_class: VirtualExperienceReplayBuffer
+  replay_buffer_kwargs:
+    virtual_fraction: 0.4             # actual:virtual = 0.5:0.5
+  policy_kwargs:
+    net_arch: [256, 256]
+  monitor_kwargs: "dict(info_keywords=('is_success',))"   # success column in RL Zoo's monitor.csv (a tuple: a string)
+
+sb3_ve/PointMaze-S-v0: &point-xy-large
+  <<: *point-xy
+  n_timesteps: !!float 2e5            # CPU budget
+  learning_starts: 2000               # authors' code 10k; CPU budget (S/W/Pi episodes: 700-800 steps)
+sb3_ve/PointMaze-W-v0: *point-xy-large
+sb3_ve/PointMaze-Pi-v0: *point-xy-large
+sb3_ve/PointMaze-U-Constrained-v0: *point-xy
+
+# ---------------------------------------------------------------- PointMaze, full-state goals
+sb3_ve/PointMaze-U-FullState-v0: &point-full
+  <<: *point-xy
+  replay_buffer_kwargs:
+    virtual_fraction: 0.4             # actual:virtual = 0.5:0.5
+    task_feature_indices: [0, 1]      # density over the goals' xy
+sb3_ve/PointMaze-S-FullState-v0: &point-full-large
+  <<: *point-full
+  n_timesteps: !!float 2e5            # CPU budget
+  learning_starts: 2000               # authors' code 10k; CPU budget
+sb3_ve/PointMaze-W-FullState-v0: *point-full-large
+sb3_ve/PointMaze-Pi-FullState-v0: *point-full-large
+sb3_ve/PointMaze-U-FullState-Constrained-v0: *point-full
+
+# ---------------------------------------------------------------- AntMaze (600-step episodes, App. F.3)
+sb3_ve/AntMaze-U-v0: &ant-xy
+  <<: *point-xy
+  n_timesteps: !!float 1.5e5          # paper: AntMaze-U checkpoint of Fig. 12 (150k); ~1.5 h or more of VESAC on a CPU
+  batch_size: 256                     # CPU: paper 2048
+  learning_starts: 10000              # authors' code
+sb3_ve/AntMaze-S-v0:
+  <<: *ant-xy
+  n_timesteps: !!float 2e5            # paper: AntMaze-S checkpoint of Fig. 12
+sb3_ve/AntMaze-W-v0:
+  <<: *ant-xy
+  n_timesteps: !!float 5e5            # paper: AntMaze-W checkpoint of Fig. 12
+sb3_ve/AntMaze-Pi-v0:
+  <<: *ant-xy
+  n_timesteps: !!float 3e5            # paper: AntMaze-Pi checkpoint of Fig. 12
+sb3_ve/AntMaze-U-Constrained-v0: *ant-xy
+
+# ---------------------------------------------------------------- AntMaze, full-state goals (paper §5.1)
+sb3_ve/AntMaze-U-FullState-v0: &ant-full
+  <<: *ant-xy
+  replay_buffer_kwargs:
+    virtual_fraction: 0.4             # actual:virtual = 0.5:0.5
+    task_feature_indices: [0, 1]      # density over the goals' xy (authors' code)
+sb3_ve/AntMaze-S-FullState-v0:
+  <<: *ant-full
+  n_timesteps: !!float 2e5            # paper: AntMaze-S checkpoint of Fig. 12
+sb3_ve/AntMaze-W-FullState-v0:
+  <<: *ant-full
+  n_timesteps: !!float 5e5            # paper: AntMaze-W checkpoint of Fig. 12
+sb3_ve/AntMaze-Pi-FullState-v0:
+  <<: *ant-full
+  n_timesteps: !!float 3e5            # paper: AntMaze-Pi checkpoint of Fig. 12
+sb3_ve/AntMaze-U-FullState-Constrained-v0: *ant-full
+
+# ---------------------------------------------------------------- arms (100-step episodes)
+sb3_ve/Reacher7DoF-v0: &arm
+  <<: *point-xy
+  n_timesteps: !!float 1e5            # CPU budget
+  batch_size: 256                     # CPU: paper 1024 (Reacher)
+  learning_starts: 1000               # authors' code 10k; CPU budget
+FetchReach-v4:
+  <<: *arm
+  n_timesteps: !!float 2e4            # not in the paper; FetchReach is solved within ~10k steps by SAC+HER

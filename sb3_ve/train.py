@@ -1,0 +1,126 @@
+"""
+Train with RL Zoo's own training loop (``rl_zoo3.train``), with VESAC registered and goal evaluation.
+
+Usage (every ``rl_zoo3.train`` option works; the options below are sb3-ve's)::
+
+    python -m sb3_ve.train --algo vesac --env sb3_ve/PointMaze-U-v0 -n 20000 --seed 0
+    python -m sb3_ve.train --algo sac --env sb3_ve/PointMaze-U-v0 -n 20000    # SAC + HerReplayBuffer baseline
+    python -m sb3_ve.train --algo vesac --env sb3_ve/PointMaze-U-v0 \\
+        --hyperparams batch_size:128 learning_starts:500 --goal-eval-freq 2000 --save-replay-buffer
+
+Defaults that differ from ``rl_zoo3.train`` (each is used only when the option is not given):
+
+* ``--algo vesac --env sb3_ve/PointMaze-U-v0``;
+* ``--conf-file sb3_ve/hyperparams/<algo>.yml`` when sb3-ve ships one (``vesac.yml``, ``sac.yml``);
+* ``--num-threads 1`` (one torch thread: faster and steadier on small CPU machines);
+* ``--progress`` (SB3's progress bar; ``--no-progress-bar`` turns it off);
+* ``--eval-freq -1``: RL Zoo's mean-reward ``EvalCallback`` is off; the goal evaluation below replaces it.
+
+Everything goes into RL Zoo's run directory ``<log-folder>/<algo>/<env>_<id>/``: the model
+(``<env>.zip``), ``<env>/config.yml``, ``args.yml`` and ``command.txt``, the VecNormalize statistics
+(``<env>/vecnormalize.pkl``) if any, ``replay_buffer.pkl`` with ``--save-replay-buffer``, RL Zoo's
+``monitor.csv``, SB3's ``progress.csv`` and tensorboard event files, and ``evaluations.csv`` of the
+goal evaluation (:class:`~sb3_ve.callbacks.GoalEvalCallback`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES
+from sb3_ve.zoo import GoalEvalConfig, default_hyperparams_file, patched_zoo, swapped_argv, with_defaults
+
+DEFAULT_ALGO = "vesac"
+DEFAULT_ENV = "sb3_ve/PointMaze-U-v0"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options sb3-ve adds to ``rl_zoo3.train``'s (the rest of the command line goes to RL Zoo)."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_ve.train",
+        description="sb3-ve options (all other options are rl_zoo3.train's, listed below).",
+        add_help=False,
+    )
+    group = parser.add_argument_group("goal evaluation (paper §5.1)")
+    group.add_argument(
+        "--goal-eval-freq", type=int, default=5_000, help="evaluate every this many env steps (<= 0: off; paper: 5000)"
+    )
+    group.add_argument(
+        "--goal-eval-episodes", type=int, default=DEFAULT_EVAL_EPISODES["random"], help="random-task episodes (paper: 100)"
+    )
+    group.add_argument(
+        "--goal-eval-hardest-episodes",
+        type=int,
+        default=DEFAULT_EVAL_EPISODES["hardest"],
+        help="hardest-task episodes, maze envs (paper: 10)",
+    )
+    group.add_argument(
+        "--goal-eval-cross-side-episodes",
+        type=int,
+        default=DEFAULT_EVAL_EPISODES["cross_side"],
+        help="cross-side episodes, constrained U-maze envs",
+    )
+    group.add_argument("--goal-eval-seed", type=int, default=10_000, help="reset seed of the first evaluation episode")
+    parser.add_argument("--no-progress-bar", action="store_true", help="do not show SB3's progress bar")
+    return parser
+
+
+def zoo_arguments(argv: Sequence[str], progress_bar: bool = True) -> list[str]:
+    """
+    Complete a ``rl_zoo3.train`` command line with sb3-ve's defaults (see the module docstring).
+
+    :param argv: RL Zoo's arguments (without the program name and without sb3-ve's options)
+    :param progress_bar: add ``--progress`` unless given
+    :return: the arguments ``rl_zoo3.train`` runs with
+    """
+    algo_parser = argparse.ArgumentParser(add_help=False)
+    algo_parser.add_argument("--algo", default=DEFAULT_ALGO)
+    algo = algo_parser.parse_known_args(list(argv))[0].algo
+    defaults: list[tuple[Sequence[str], Sequence[str]]] = [
+        (("--algo",), ("--algo", DEFAULT_ALGO)),
+        (("--env",), ("--env", DEFAULT_ENV)),
+        (("--num-threads",), ("--num-threads", "1")),
+        (("--eval-freq",), ("--eval-freq", "-1")),
+    ]
+    conf = default_hyperparams_file(algo)
+    if conf is not None:
+        defaults.append((("-conf", "--conf-file"), ("--conf-file", conf)))
+    if progress_bar:
+        defaults.append((("-P", "--progress"), ("--progress",)))
+    return with_defaults(argv, defaults)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """
+    Run ``rl_zoo3.train`` with sb3-ve registered (see the module docstring).
+
+    :param argv: command line without the program name (default: ``sys.argv[1:]``)
+    """
+    import rl_zoo3.train  # here, so that importing this module without rl_zoo3 gives sb3_ve.zoo's install hint
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if "-h" in argv or "--help" in argv:
+        parser.print_help()
+        print()
+    ours, rest = parser.parse_known_args(argv)
+    goal_eval = GoalEvalConfig(
+        eval_freq=ours.goal_eval_freq,
+        n_eval_episodes={
+            "random": ours.goal_eval_episodes,
+            "hardest": ours.goal_eval_hardest_episodes,
+            "cross_side": ours.goal_eval_cross_side_episodes,
+        },
+        seed=ours.goal_eval_seed,
+    )
+    for task, n in goal_eval.n_eval_episodes.items():
+        if n < 1:
+            parser.error(f"--goal-eval-*-episodes must be >= 1, got {n} for {task!r}")
+    with patched_zoo(goal_eval), swapped_argv(zoo_arguments(rest, progress_bar=not ours.no_progress_bar), parser.prog):
+        rl_zoo3.train.train()
+
+
+if __name__ == "__main__":
+    main()
