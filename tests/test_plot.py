@@ -1,0 +1,134 @@
+"""Plots: learning curves over seeds, task-density heat map, planned subgoals (PNG files and figure contents)."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import gymnasium as gym
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from matplotlib.collections import PolyCollection
+from matplotlib.patches import Rectangle
+
+from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve.envs.maze_grid import MazeGrid
+from sb3_ve.plot import find_runs, main, plot_learning_curves, plot_subgoals, plot_task_density, run_info
+
+ENV = "sb3_ve/PointMaze-U-v0"
+
+
+def _fake_run(folder, method, env, seed, values):
+    folder.mkdir(parents=True)
+    (folder / "run.json").write_text(json.dumps({"method": method, "env": env, "seed": seed}))
+    with open(folder / "evaluations.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["timesteps", "time_elapsed", "success_random", "final_distance_random"])
+        for i, value in enumerate(values):
+            writer.writerow([1000 * (i + 1), i, value, 1 - value])
+
+
+@pytest.fixture
+def fake_runs(tmp_path):
+    """2 envs x 2 methods x 2 seeds of evaluations.csv."""
+    for env in (ENV, "sb3_ve/PointMaze-S-v0"):
+        for method, base in (("sac_her", 0.1), ("ve", 0.3)):
+            for seed in (0, 1):
+                _fake_run(
+                    tmp_path / env.replace("/", "-") / method / str(seed), method, env, seed, [base, base + 0.1 * seed + 0.2]
+                )
+    return tmp_path
+
+
+def _png_ok(path):
+    assert path.is_file() and path.stat().st_size > 1000
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_learning_curves(fake_runs, tmp_path):
+    """One panel per env, one mean line and one std band per method, labelled axes and a legend."""
+    out = tmp_path / "curves.png"
+    fig = plot_learning_curves([fake_runs], metric="success_random", out=out)
+    _png_ok(out)
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert len(axes) == 2
+    for ax in axes:
+        assert [line.get_label() for line in ax.get_lines()] == ["sac_her (2 seeds)", "ve (2 seeds)"]
+        assert sum(isinstance(c, PolyCollection) for c in ax.collections) == 2
+        assert ax.get_xlabel() == "environment steps" and ax.get_ylabel() == "success rate, random tasks"
+        assert [text.get_text() for text in ax.get_legend().get_texts()] == ["sac_her (2 seeds)", "ve (2 seeds)"]
+    ve_line = axes[0].get_lines()[1]
+    assert list(ve_line.get_ydata()) == pytest.approx([0.3, 0.55])  # mean over seeds: (0.5 + 0.6) / 2
+
+
+def test_curves_cli_and_run_lookup(fake_runs, tmp_path):
+    """The CLI writes the PNG; run directories are found recursively and described by run.json."""
+    runs = find_runs([fake_runs])
+    assert len(runs) == 8
+    assert run_info(runs[0])["method"] in ("sac_her", "ve")
+    out = tmp_path / "cli.png"
+    main(["curves", str(fake_runs), "--metric", "final_distance_random", "--out", str(out)])
+    _png_ok(out)
+    with pytest.raises(FileNotFoundError):
+        find_runs([tmp_path / "missing"])
+
+
+@pytest.fixture(scope="module")
+def saved_vesac(tmp_path_factory):
+    """A tiny VESAC on the U-maze (400 steps, flow warmed up) saved with its replay buffer."""
+    folder = tmp_path_factory.mktemp("vesac")
+    model = VESAC(
+        "MultiInputPolicy",
+        gym.make(ENV, max_episode_steps=40),
+        replay_buffer_class=VirtualExperienceReplayBuffer,
+        replay_buffer_kwargs=dict(n_candidates=4, density_batch_size=64, density_warmup_updates=2, density_train_freq=1),
+        batch_size=32,
+        learning_starts=100,
+        buffer_size=2_000,
+        policy_kwargs=dict(net_arch=[16, 16]),
+        subgoal_net_arch=[16, 16],
+        n_subgoal_samples=2,
+        seed=0,
+    )
+    model.learn(400)
+    model.save(folder / "model")
+    model.save_replay_buffer(folder / "replay_buffer")
+    return folder
+
+
+def test_task_density_heat_map(saved_vesac, tmp_path):
+    """The density of the saved flow over the maze, walls drawn on top, the state marked, a colorbar."""
+    out = tmp_path / "density.png"
+    fig = plot_task_density(saved_vesac / "replay_buffer.pkl", ENV, out=out, resolution=40)
+    _png_ok(out)
+    ax, colorbar = fig.axes
+    walls = sum(row.count(1) for row in MazeGrid("U").maze_map)
+    assert sum(isinstance(patch, Rectangle) for patch in ax.patches) == walls
+    assert colorbar.get_ylabel() == "e(s, g) / max e(s, .)"
+    assert ax.get_xlabel() == "x" and ax.get_ylabel() == "y"
+    assert [text.get_text() for text in ax.get_legend().get_texts()] == ["state s"]
+    assert "task density" in ax.get_title()
+
+
+def test_planned_subgoals(saved_vesac, tmp_path):
+    """Start, goal, planned and oracle subgoal per task on the maze, with a legend of the markers."""
+    out = tmp_path / "subgoals.png"
+    fig = plot_subgoals(saved_vesac / "model.zip", ENV, n_tasks=3, out=out)
+    _png_ok(out)
+    (ax,) = fig.axes
+    assert len(ax.get_lines()) == 3 * 5  # path, start, goal, planned subgoal, oracle subgoal
+    assert [text.get_text() for text in ax.get_legend().get_texts()] == [
+        "start",
+        "goal",
+        "planned subgoal (mean)",
+        "oracle subgoal",
+    ]
+    assert sum(isinstance(patch, Rectangle) for patch in ax.patches) == sum(row.count(1) for row in MazeGrid("U").maze_map)
+
+
+def test_maze_plots_need_a_maze(saved_vesac):
+    """Non-maze envs are refused with a clear error."""
+    with pytest.raises(ValueError, match="not an sb3-ve maze"):
+        plot_subgoals(saved_vesac / "model.zip", "sb3_ve/Reacher7DoF-v0", n_tasks=1)
