@@ -1,0 +1,163 @@
+"""Benchmark runner: matrices, resume without redoing finished runs, aggregate with bootstrap CIs, plots, Ray backend."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_ve.benchmark import (
+    METHODS,
+    SUITES,
+    aggregate,
+    bootstrap_ci,
+    build_matrix,
+    format_table,
+    get_suite,
+    main,
+    merge,
+    run_suite,
+)
+
+
+def test_suites_build_their_matrices():
+    """Every suite builds one run per env x method x seed, with the method's overrides merged into the YAML entry."""
+    for suite in SUITES.values():
+        specs = build_matrix(suite)
+        assert len(specs) == len(suite.envs) * len(suite.methods) * len(suite.seeds)
+        assert {spec.env for spec in specs} == set(suite.envs)
+    specs = {spec.method: spec for spec in build_matrix(get_suite("pointmaze"), envs=["sb3_ve/PointMaze-U-v0"], seeds=[0])}
+    assert specs["sac_her"].algo == "sac" and specs["sac_her"].hyperparams["replay_buffer_class"] == "HerReplayBuffer"
+    assert specs["ve_uniform"].hyperparams["replay_buffer_kwargs"] == {
+        "virtual_fraction": 0.4,
+        "virtual_goal_selection": "uniform",
+    }
+    assert specs["ve_no_imitation"].hyperparams["imitation_coef"] == 0.0
+    assert specs["ve"].hyperparams["imitation_coef"] == 0.1
+    assert {spec.timesteps for spec in specs.values()} == {20_000}
+    antmaze = build_matrix(get_suite("antmaze-u"), seeds=[0])
+    assert all(
+        spec.hyperparams["replay_buffer_kwargs"].get("task_feature_indices") == [0, 1]
+        for spec in antmaze
+        if spec.algo == "vesac"
+    )
+    smoke = build_matrix(get_suite("smoke"), timesteps=123)
+    assert {spec.timesteps for spec in smoke} == {123} and all(s.hyperparams["n_timesteps"] == 123 for s in smoke)
+    assert all(spec.hyperparams["policy_kwargs"] == {"net_arch": [32, 32]} for spec in smoke)
+    assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
+
+
+def test_bad_selections_are_refused():
+    """Unknown suites, methods and envs, empty seeds and envs without hyperparameters give clear errors."""
+    with pytest.raises(ValueError, match="Unknown suite"):
+        get_suite("atari")
+    with pytest.raises(ValueError, match="Unknown method"):
+        build_matrix(get_suite("smoke"), methods=["ppo"])
+    with pytest.raises(ValueError, match="Unknown env"):
+        build_matrix(get_suite("smoke"), envs=["NoSuchEnv-v0"])
+    with pytest.raises(ValueError, match="has no entry"):
+        build_matrix(get_suite("smoke"), envs=["sb3_ve/PointMaze-U-Hardest-v0"], timesteps=10)
+    with pytest.raises(ValueError, match="at least one seed"):
+        build_matrix(get_suite("smoke"), seeds=[])
+    with pytest.raises(SystemExit):
+        main(["--suite", "nope"])
+
+
+def test_merge_and_bootstrap():
+    """Overrides merge into nested mappings; the bootstrap interval brackets the mean and collapses for one seed."""
+    assert merge({"a": {"x": 1, "y": 2}, "b": 1}, {"a": {"y": 3}, "c": 4}) == {"a": {"x": 1, "y": 3}, "b": 1, "c": 4}
+    assert bootstrap_ci([0.5]) == (0.5, 0.5)
+    values = [0.2, 0.4, 0.6, 0.8]
+    low, high = bootstrap_ci(values)
+    assert 0.2 <= low < np.mean(values) < high <= 0.8
+    assert bootstrap_ci(values) == (low, high)  # seeded
+
+
+def test_table_from_aggregates():
+    """The Markdown table has a row per env and metric and a 'mean [low, high]' cell per method."""
+    results = [
+        {"env": "sb3_ve/PointMaze-U-v0", "method": m, "seed": s, "timesteps": 100, "final": {"success_random": v}}
+        for m, vs in (("ve", (0.5, 0.7)), ("sac_her", (0.1, 0.3)))
+        for s, v in enumerate(vs)
+    ]
+    summary = aggregate(get_suite("smoke"), results)
+    cell = summary["results"]["sb3_ve/PointMaze-U-v0"]["ve"]["success_random"]
+    assert cell["mean"] == pytest.approx(0.6) and cell["n_seeds"] == 2 and cell["seeds"] == [0, 1]
+    table = format_table([summary])
+    assert "| env | metric | sac_her | ve |" in table
+    assert "| PointMaze-U-v0 | success_random | 0.20 [0.10, 0.30] | 0.60 [0.50, 0.70] |" in table
+    assert "| PointMaze-U-v0 | success_hardest | n/a | n/a |" in table
+
+
+def _result_mtimes(suite_dir):
+    return {path: path.stat().st_mtime_ns for path in suite_dir.glob("runs/*/*/*/result.json")}
+
+
+def test_smoke_suite_runs_and_resumes(tmp_path, capsys):
+    """
+    The smoke matrix writes per-run CSVs, results, aggregate, plots and metadata; an interrupted matrix
+    resumes without redoing finished runs and reruns the unfinished one from scratch.
+    """
+    suite_dir = tmp_path / "smoke"
+    # "interrupted" matrix: seed 0 finished, (ve, seed 1) left half-written by a killed run
+    assert run_suite("smoke", out=tmp_path, seeds=[0], jobs=1, plots=False)["launched"] == 2
+    finished = _result_mtimes(suite_dir)
+    assert len(finished) == 2
+    partial = suite_dir / "runs" / "sb3_ve-PointMaze-U-v0" / "ve" / "seed_1"
+    partial.mkdir(parents=True)
+    (partial / "train.log").write_text("left by a killed run")
+
+    summary = run_suite("smoke", out=tmp_path, jobs=1)  # jobs=2 works too; 1 keeps the test to one core
+    assert summary["launched"] == 2
+    assert "4 runs, 2 finished, 2 to run" in capsys.readouterr().out
+    after = _result_mtimes(suite_dir)
+    assert len(after) == 4 and all(after[path] == mtime for path, mtime in finished.items())  # not redone
+    assert "left by a killed run" not in (partial / "train.log").read_text()
+    for metric in ("success_random", "success_hardest"):
+        for method in ("sac_her", "ve"):
+            cell = summary["results"]["sb3_ve/PointMaze-U-v0"][method][metric]
+            assert 0.0 <= cell["ci95"][0] <= cell["mean"] <= cell["ci95"][1] <= 1.0 and cell["n_seeds"] == 2
+        assert (suite_dir / "plots" / f"{metric}.png").stat().st_size > 1000
+    assert json.loads((suite_dir / "aggregate.json").read_text())["results"] == summary["results"]
+    with open(suite_dir / "results.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == 4 and {row["method"] for row in rows} == {"sac_her", "ve"}
+    assert {row["timesteps"] for row in rows} == {"400"}
+    for row in rows:
+        evaluations = suite_dir / row["run_dir"] / "evaluations.csv"
+        assert evaluations.read_text().count("\n") == 3  # header + evaluations at 200 and 400 steps
+        assert json.loads((suite_dir / row["run_dir"] / "run.json").read_text())["method"] == row["method"]
+    meta = json.loads((suite_dir / "meta.json").read_text())
+    assert meta["versions"]["packages"]["stable-baselines3"] and meta["command"] and meta["failures"] == []
+
+    # the CLI on a finished matrix: nothing to do, nothing rewritten; then the Markdown table
+    main(["--suite", "smoke", "--out", str(tmp_path), "--jobs", "1", "--no-plots"])
+    assert _result_mtimes(suite_dir) == after
+    assert "4 runs, 4 finished, 0 to run" in capsys.readouterr().out
+    main(["--table", "--out", str(tmp_path)])
+    table = capsys.readouterr().out
+    assert "### smoke" in table and "| PointMaze-U-v0 | success_random |" in table
+
+
+def test_methods_list():
+    """The four methods of the issue exist."""
+    assert set(METHODS) == {"sac_her", "ve", "ve_uniform", "ve_no_imitation"}
+
+
+def test_ray_backend(tmp_path):
+    """A tiny matrix runs as Ray tasks on a local Ray instance and lands in the same result files."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        summary = run_suite("smoke", out=tmp_path, methods=["ve"], seeds=[0], backend="ray", plots=False)
+    finally:
+        ray.shutdown()
+    assert summary["launched"] == 1
+    run = tmp_path / "smoke" / "runs" / "sb3_ve-PointMaze-U-v0" / "ve" / "seed_0"
+    result = json.loads((run / "result.json").read_text())
+    assert (run / result["run_dir"] / "evaluations.csv").is_file() and (run / "train.log").is_file()
+    assert "success_random" in summary["results"]["sb3_ve/PointMaze-U-v0"]["ve"]
