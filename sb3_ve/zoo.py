@@ -148,7 +148,7 @@ class VEExperimentManager(ExperimentManager):
                     eval_freq=self.goal_eval.eval_freq,
                     log_path=self.save_path,
                     seed=self.goal_eval.seed,
-                    verbose=self.goal_eval.verbose,
+                    verbose=min(self.goal_eval.verbose, self.verbose),
                 )
             )
 
