@@ -17,7 +17,7 @@ RESULTS = Path(__file__).parent / "results"
 def buffer_table(path: Path) -> str:
     rows = json.loads(path.read_text())["rows"]
     lines = [
-        "| batch | candidates | HerReplayBuffer.sample | VE sample (mean) | one SAC step | (VE − HER) / SAC step |",
+        "| batch | candidates | HerReplayBuffer.sample | VE sample (mean) | one SAC step | (VE - HER) / SAC step |",
         "|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
@@ -38,7 +38,7 @@ def update_table(path: Path) -> str:
         parts = ", ".join(f"{k} {v:.1f}" for k, v in r["vesac_breakdown_ms"].items())
         lines.append(
             f"| {r['batch_size']} | {r['n_subgoal_candidates']} | {r['sac_her_ms']:.1f} ms | {r['vesac_ms']:.1f} ms | "
-            f"**{r['ratio']:.2f}×** | {parts} |"
+            f"**{r['ratio']:.2f}x** | {parts} |"
         )
     return "\n".join(lines)
 

@@ -419,7 +419,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                 redraw_env == env_indices[rows], self.ep_start[redraw_batch, redraw_env] == row_ep_start[rows, 0]
             )
         if same_episode.any():
-            self._redraw_from_other_episodes(cand_batch, cand_env, same_episode, env_indices, row_ep_start[:, 0], valid_indices)
+            self._redraw_from_other_episodes(
+                cand_batch, cand_env, same_episode, env_indices, row_ep_start[:, 0], valid_indices
+            )
         usable = ~same_episode
         cand_goals = self.next_observations["achieved_goal"][cand_batch, cand_env]  # (n, n_cand, goal_dim)
 
