@@ -6,14 +6,16 @@ Local Sphinx extension of the sb3-ve docs.
   code at build time, so the "Method" page never cites stale line numbers. ``object@marker``
   narrows the range to the block of ``object`` that starts at the line containing ``marker`` and
   ends before the next ``# ---`` comment or the first line indented less than the marker (the
-  numbered steps of ``VESAC.train``). An object that no
-  longer exists, or a marker that is not found, is a warning (an error under ``-W``).
-* ``benchmark-results`` directive: one table per ``benchmarks/results/*.json`` and every PNG under
-  ``benchmarks/``, read when the docs are built, so the results page shows what is committed.
+  numbered steps of ``VESAC.train``). An object that no longer exists, or a marker that is not
+  found, is a warning (an error under ``-W``).
+* ``benchmark-results`` directive: one table per ``benchmarks/results/*.json``, the learning results
+  of ``benchmarks/results/<suite>/aggregate.json`` and every PNG under ``benchmarks/``, read when the
+  docs are built, so the results page shows what is committed.
 * A completeness check of the public API: every name exported by ``sb3_ve``, ``sb3_ve.envs`` and
-  ``sb3_ve.vesac`` must be documented in the API reference, and every constructor or function
-  parameter of an exported class or function must have a ``:param:`` entry (in the class or, for a
-  parameter passed on to a base class such as SB3's ``SACPolicy``, in that base). Gaps are warnings.
+  ``sb3_ve.vesac``, and every public class of any module of the package, must be in the API
+  reference, and every parameter of such a class or function must have a ``:param:`` entry (in the
+  class or, for a parameter passed on to a base class such as SB3's ``SACPolicy``, in that base).
+  Gaps are warnings (errors under ``-W``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import importlib
 import importlib.util
 import inspect
 import json
+import pkgutil
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +38,7 @@ from sphinx.util.docutils import SphinxDirective
 logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
+PACKAGE = "sb3_ve"
 PUBLIC_MODULES = ("sb3_ve", "sb3_ve.vesac", "sb3_ve.envs")
 STEP_END = "# ---"
 
@@ -95,7 +99,7 @@ def source_role(name: str, rawtext: str, text: str, lineno: int, inliner: Any, o
     try:
         shown, first, last = source_lines(target, marker.strip() or None)
     except Exception as error:  # any failure is a docs bug: report it where it is
-        message = inliner.reporter.warning(f"{{source}} {text!r}: {error}", line=lineno)
+        message = inliner.reporter.warning(f"{{source}} {text!r}: cannot resolve it ({error!r})", line=lineno)
         return [inliner.problematic(rawtext, rawtext, message)], [message]
     env = inliner.document.settings.env
     module_name, _ = resolve_object(target)
@@ -147,14 +151,51 @@ def json_table_rst(path: Path) -> list[str]:
     return [*out, ""]
 
 
+def aggregate_rst(path: Path) -> list[str]:
+    """
+    reST for one ``benchmarks/results/<suite>/aggregate.json`` of ``python -m sb3_ve.benchmark``: a row per
+    env and metric, a column per method, cells ``mean [low, high]`` (95 % bootstrap interval over seeds),
+    and the command and commit of the suite's ``meta.json``.
+    """
+    summary = json.loads(path.read_text())
+    rel = path.relative_to(REPO).as_posix()
+    results = summary.get("results", {})
+    metrics = summary.get("metrics", [])
+    methods = sorted({method for by_method in results.values() for method in by_method})
+    out = [f".. rubric:: Suite ``{summary.get('suite', path.parent.name)}`` (``{rel}``)", ""]
+    meta_path = path.parent / "meta.json"
+    if meta_path.is_file():
+        meta = json.loads(meta_path.read_text())
+        commit = meta.get("versions", {}).get("git", {}).get("commit")
+        out += [f"Command: ``{meta.get('command', '?')}``" + (f", commit ``{str(commit)[:10]}``" if commit else "") + ".", ""]
+    steps = sorted({t for by in results.values() for cell in by.values() for t in cell.get("timesteps", [])})
+    if steps:
+        out += [f"Final evaluation after {', '.join(f'{t:,}' for t in steps)} env steps. {summary.get('ci', '')}", ""]
+    out += [".. list-table::", "   :header-rows: 1", ""]
+    out += ["   * - env\n     - metric" + "".join(f"\n     - ``{method}``" for method in methods)]
+    for env in sorted(results):
+        for metric in metrics:
+            cells = []
+            for method in methods:
+                cell = results[env].get(method, {}).get(metric)
+                if cell is None:
+                    cells.append("n/a")
+                else:
+                    low, high = cell["ci95"]
+                    cells.append(f"{cell['mean']:.2f} [{low:.2f}, {high:.2f}] ({cell.get('n_seeds', '?')} seeds)")
+            out += [f"   * - ``{env}``\n     - ``{metric}``" + "".join(f"\n     - {cell}" for cell in cells)]
+    return [*out, ""]
+
+
 class BenchmarkResults(SphinxDirective):
     """
-    Tables of ``benchmarks/results/*.json`` (``:tables:``) or the PNG plots under ``benchmarks/`` (``:plots:``).
+    Tables of ``benchmarks/results/*.json`` (``:tables:``), of the ``benchmarks/results/<suite>/aggregate.json``
+    files of ``python -m sb3_ve.benchmark`` (``:aggregates:``), or the PNG plots under ``benchmarks/`` (``:plots:``).
 
     The directive writes reST, so it belongs on a reST page (in a MyST page its content would be read as Markdown).
     """
 
-    option_spec = {"tables": directives.flag, "plots": directives.flag}  # noqa: RUF012  (docutils API)
+    option_spec = {"tables": directives.flag, "aggregates": directives.flag, "plots": directives.flag}  # noqa: RUF012
 
     def run(self) -> list[nodes.Node]:
         lines: list[str] = []
@@ -165,6 +206,17 @@ class BenchmarkResults(SphinxDirective):
                 lines += json_table_rst(path)
             if not files:
                 lines += ["*No result file is committed under* ``benchmarks/results/`` *yet.*", ""]
+        if "aggregates" in self.options:
+            files = sorted((REPO / "benchmarks" / "results").glob("*/aggregate.json"))
+            for path in files:
+                self.env.note_dependency(str(path))
+                lines += aggregate_rst(path)
+            if not files:
+                lines += [
+                    "*No learning-curve result* (``benchmarks/results/<suite>/aggregate.json`` *of*"
+                    " ``python -m sb3_ve.benchmark``) *is committed yet.*",
+                    "",
+                ]
         if "plots" in self.options:
             plots = sorted((REPO / "benchmarks").rglob("*.png"))
             for path in plots:
@@ -204,30 +256,47 @@ def _signature_params(obj: Any) -> list[str]:
     ]
 
 
-def check_public_api(app: Sphinx, env: Any) -> None:
-    """Warn for every exported class/function missing from the API reference or missing a ``:param:``."""
-    documented = set(env.get_domain("py").objects)
-    seen: set[int] = set()
+def _public_objects() -> dict[str, Any]:
+    """
+    What the API reference must cover: every name exported (``__all__``) by ``sb3_ve``, ``sb3_ve.vesac``
+    and ``sb3_ve.envs``, and every public class defined in any module of the package.
+    """
+    package = importlib.import_module(PACKAGE)
+    found: dict[str, Any] = {}
     for module_name in PUBLIC_MODULES:
         module = importlib.import_module(module_name)
         for name in getattr(module, "__all__", []):
-            obj = getattr(module, name)
-            if id(obj) in seen or inspect.ismodule(obj):
+            found.setdefault(f"{module_name}.{name}", getattr(module, name))
+    for info in pkgutil.walk_packages(package.__path__, f"{PACKAGE}."):
+        module = importlib.import_module(info.name)
+        for name, obj in vars(module).items():
+            if not name.startswith("_") and inspect.isclass(obj) and obj.__module__ == info.name:
+                found.setdefault(f"{info.name}.{name}", obj)
+    return found
+
+
+def check_public_api(app: Sphinx, env: Any) -> None:
+    """Warn for every public class/function missing from the API reference or missing a ``:param:``."""
+    documented = set(env.get_domain("py").objects)
+    seen: set[int] = set()
+    for public_name, obj in _public_objects().items():
+        name = public_name.rsplit(".", 1)[-1]
+        if id(obj) in seen or inspect.ismodule(obj):
+            continue
+        seen.add(id(obj))
+        if inspect.isclass(obj) or inspect.isfunction(obj):
+            qualified = f"{obj.__module__}.{obj.__qualname__}"
+            if qualified not in documented:
+                logger.warning(f"public API: {public_name} ({qualified}) is not in the API reference")
                 continue
-            seen.add(id(obj))
-            if inspect.isclass(obj) or inspect.isfunction(obj):
-                qualified = f"{obj.__module__}.{obj.__qualname__}"
-                if qualified not in documented:
-                    logger.warning(f"public API: {module_name}.{name} ({qualified}) is not in the API reference")
-                    continue
-                # a parameter passed on to an SB3 / gymnasium base class counts where that class documents it
-                docs = [inspect.getdoc(obj) or ""] + [inspect.getdoc(base) or "" for base in getattr(obj, "__mro__", ())[1:]]
-                params = set().union(*(_documented_params(doc) for doc in docs))
-                missing = [p for p in _signature_params(obj) if p not in params]
-                if missing:
-                    logger.warning(f"public API: {qualified} does not document the parameter(s) {missing}")
-            elif name != "__version__" and not any(key.endswith(f".{name}") for key in documented):
-                logger.warning(f"public API: {module_name}.{name} (a constant) is not in the API reference")
+            # a parameter passed on to an SB3 / gymnasium base class counts where that class documents it
+            docs = [inspect.getdoc(obj) or ""] + [inspect.getdoc(base) or "" for base in getattr(obj, "__mro__", ())[1:]]
+            params = set().union(*(_documented_params(doc) for doc in docs))
+            missing = [p for p in _signature_params(obj) if p not in params]
+            if missing:
+                logger.warning(f"public API: {qualified} does not document the parameter(s) {missing}")
+        elif name != "__version__" and not any(key.endswith(f".{name}") for key in documented):
+            logger.warning(f"public API: {public_name} (a constant) is not in the API reference")
 
 
 def setup(app: Sphinx) -> dict[str, Any]:
