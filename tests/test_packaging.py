@@ -6,7 +6,8 @@ Packaging: what a user installs is what the repository holds.
   checkout and a file left out of the sdist breaks the wheel build;
 * the wheel holds every module and every data file under ``sb3_ve/`` (the patterns of
   ``[options.package_data]`` in setup.cfg, e.g. the YAML hyperparameter files, and ``py.typed``);
-* the version in the file names and in the wheel's METADATA is ``sb3_ve.__version__``;
+* the version in the file names and in the wheel's METADATA is ``sb3_ve.__version__``, and the
+  console scripts of setup.cfg are in the wheel and installed with it;
 * the wheel installs into a fresh virtual environment (``--no-deps``; the dependencies come from the
   system site-packages) and imports from outside the repository, with its package data readable
   through ``importlib.resources``;
@@ -72,6 +73,19 @@ def _package_data_patterns() -> list[str]:
     return [f"{PACKAGE}/{pattern.strip()}" for pattern in raw.replace("\n", ",").split(",") if pattern.strip()]
 
 
+def _console_scripts() -> dict[str, str]:
+    """``[options.entry_points] console_scripts`` of setup.cfg: name -> ``module:function``."""
+    config = configparser.ConfigParser()
+    config.read(ROOT / "setup.cfg")
+    raw = config.get("options.entry_points", "console_scripts", fallback="")
+    scripts = {}
+    for line in raw.splitlines():
+        if "=" in line:
+            name, target = (part.strip() for part in line.split("=", 1))
+            scripts[name] = target
+    return scripts
+
+
 def test_package_data_rule_covers_every_data_file():
     """Every non-Python file under sb3_ve/ (YAML hyperparameters, py.typed, ...) matches a package_data pattern."""
     patterns = _package_data_patterns()
@@ -110,9 +124,14 @@ def test_sdist_and_wheel_build_and_the_wheel_installs(tmp_path):
         missing = sorted(expected - names)
         assert not missing, f"the wheel lacks {missing}"
         metadata = Parser().parsestr(wheel.read(f"sb3_ve-{version}.dist-info/METADATA").decode())
+        entry_points = configparser.ConfigParser()
+        if _console_scripts():
+            entry_points.read_string(wheel.read(f"sb3_ve-{version}.dist-info/entry_points.txt").decode())
     assert metadata["Name"] == "sb3-ve"
     assert metadata["Version"] == version, f"METADATA version {metadata['Version']} != sb3_ve.__version__ {version}"
     assert any(req.startswith("stable-baselines3") for req in metadata.get_all("Requires-Dist")), "install_requires lost"
+    for name, target in _console_scripts().items():
+        assert entry_points.get("console_scripts", name, fallback=None) == target, f"console script {name} missing"
 
     with tarfile.open(sdists[0]) as sdist:
         prefix = f"sb3_ve-{version}/"
@@ -129,6 +148,8 @@ def test_sdist_and_wheel_build_and_the_wheel_installs(tmp_path):
         [str(python), "-m", "pip", "install", "--no-deps", "--ignore-installed", "--no-index", "-q", str(wheels[0])],
         cwd=tmp_path,
     )
+    for name in _console_scripts():
+        assert (python.parent / name).is_file() or (python.parent / f"{name}.exe").is_file(), f"{name} not installed"
     env = {key: value for key, value in os.environ.items() if key not in ("PYTHONPATH", "PYTHONHOME")}
     out = _run(
         [
