@@ -66,11 +66,14 @@ def _source_files() -> list[str]:
 
 
 def _package_data_patterns() -> list[str]:
-    """``[options.package_data]`` patterns of the package, as paths relative to the repository root."""
+    """``[options.package_data]`` patterns (``sb3_ve = py.typed``, ``sb3_ve.hyperparams = *.yml``, ...) as paths."""
     config = configparser.ConfigParser()
     config.read(ROOT / "setup.cfg")
-    raw = config.get("options.package_data", PACKAGE, fallback="")
-    return [f"{PACKAGE}/{pattern.strip()}" for pattern in raw.replace("\n", ",").split(",") if pattern.strip()]
+    patterns = []
+    for package, raw in config.items("options.package_data") if config.has_section("options.package_data") else []:
+        folder = package.replace(".", "/") if package else PACKAGE
+        patterns += [f"{folder}/{pattern.strip()}" for pattern in raw.replace("\n", ",").split(",") if pattern.strip()]
+    return patterns
 
 
 def _console_scripts() -> dict[str, str]:
