@@ -46,4 +46,5 @@ try:
 except ImportError:  # the docs extra installs it; fall back to Sphinx's own theme
     html_theme = "alabaster"
 html_title = f"sb3-ve {release}"
-html_static_path: list[str] = []
+html_static_path = ["_static"]
+html_css_files = ["custom.css"]  # table cells wrap
