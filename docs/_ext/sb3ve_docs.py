@@ -229,6 +229,7 @@ class BenchmarkResults(SphinxDirective):
                     lines += ["Plots are made with ``python -m sb3_ve.plot`` and appear here once committed."]
                 lines += [""]
         container = nodes.container()
+        lines = [line for chunk in lines for line in chunk.split("\n")]  # a StringList item is one line
         self.state.nested_parse(StringList(lines, source=self.get_source_info()[0]), self.content_offset, container)
         return container.children
 
