@@ -755,6 +755,22 @@ def run_suite(
 
 
 # ---------------------------------------------------------------------------------------------- table
+def format_cell(cell: Mapping[str, Any] | None, digits: int = 2, with_seeds: bool = False) -> str:
+    """
+    One aggregate cell as ``mean [low, high]`` (95 % bootstrap interval), or ``n/a``.
+
+    :param cell: an ``aggregate.json`` cell with ``mean``, ``ci95`` and ``n_seeds``, or None
+    :param digits: decimals
+    :param with_seeds: append ``(n seeds)``
+    :return: the text
+    """
+    if cell is None:
+        return "n/a"
+    low, high = cell["ci95"]
+    text = f"{cell['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+    return f"{text} ({cell.get('n_seeds', '?')} seeds)" if with_seeds else text
+
+
 def format_table(aggregates: Sequence[Mapping[str, Any]], digits: int = 2) -> str:
     """
     Markdown tables of aggregates: per suite, a row per env and metric, a column per method,
@@ -785,12 +801,7 @@ def format_table(aggregates: Sequence[Mapping[str, Any]], digits: int = 2) -> st
             for metric in summary["metrics"]:
                 cells = []
                 for method in methods:
-                    cell = results[env].get(method, {}).get(metric)
-                    if cell is None:
-                        cells.append("n/a")
-                    else:
-                        low, high = cell["ci95"]
-                        cells.append(f"{cell['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]")
+                    cells.append(format_cell(results[env].get(method, {}).get(metric), digits))
                 lines.append(f"| {env.removeprefix('sb3_ve/')} | {metric} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)

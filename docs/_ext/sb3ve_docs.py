@@ -35,6 +35,8 @@ from sphinx.application import Sphinx
 from sphinx.util import logging
 from sphinx.util.docutils import SphinxDirective
 
+from sb3_ve.benchmark import format_cell
+
 logger = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
@@ -175,14 +177,7 @@ def aggregate_rst(path: Path) -> list[str]:
     out += ["   * - env\n     - metric" + "".join(f"\n     - ``{method}``" for method in methods)]
     for env in sorted(results):
         for metric in metrics:
-            cells = []
-            for method in methods:
-                cell = results[env].get(method, {}).get(metric)
-                if cell is None:
-                    cells.append("n/a")
-                else:
-                    low, high = cell["ci95"]
-                    cells.append(f"{cell['mean']:.2f} [{low:.2f}, {high:.2f}] ({cell.get('n_seeds', '?')} seeds)")
+            cells = [format_cell(results[env].get(method, {}).get(metric), with_seeds=True) for method in methods]
             out += [f"   * - ``{env}``\n     - ``{metric}``" + "".join(f"\n     - {cell}" for cell in cells)]
     return [*out, ""]
 
