@@ -74,6 +74,26 @@ def check_goal_observation_space(observation_space: spaces.Space) -> spaces.Dict
     return observation_space
 
 
+def env_compute_reward(
+    env: VecEnv, achieved_goal: np.ndarray, desired_goal: np.ndarray, infos: list[dict[str, Any]] | None = None
+) -> np.ndarray:
+    """
+    Rewards of a batch of goals from the first env's vectorised ``compute_reward``.
+
+    As in HerReplayBuffer, all envs of the VecEnv are assumed to share one reward function.
+
+    :param env: the (vectorised) env
+    :param achieved_goal: (batch, goal_dim) achieved goals
+    :param desired_goal: (batch, goal_dim) desired goals
+    :param infos: one info dict per row (empty dicts if None)
+    :return: float32 rewards, (batch,) for a vectorised ``compute_reward``
+    """
+    if infos is None:
+        infos = [{} for _ in range(len(achieved_goal))]
+    rewards = env.env_method("compute_reward", achieved_goal, desired_goal, infos, indices=[0])[0]
+    return np.asarray(rewards, dtype=np.float32)
+
+
 def check_vectorised_compute_reward(env: VecEnv, observation_space: spaces.Dict) -> None:
     """
     Check that ``env.compute_reward`` accepts batches of goals and returns one reward per row.
@@ -92,7 +112,7 @@ def check_vectorised_compute_reward(env: VecEnv, observation_space: spaces.Dict)
         "as gymnasium-robotics envs do (e.g. np.linalg.norm(a - d, axis=-1) instead of np.linalg.norm(a - d))."
     )
     try:
-        rewards = env.env_method("compute_reward", achieved, desired, [{} for _ in range(batch)], indices=[0])[0]
+        rewards = env_compute_reward(env, achieved, desired)
     except Exception as error:
         raise ValueError(f"compute_reward failed on a batch of {batch} goals ({error!r}). {hint}") from error
     if np.shape(rewards) != (batch,):
@@ -536,21 +556,17 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         )
         if self.relabel_dones == "success":
             # One call: rewards of (s', g) and the reward of a reached goal (g, g).
-            both = self.env.env_method(
-                "compute_reward",
+            both = env_compute_reward(
+                self.env,
                 np.concatenate([next_obs["achieved_goal"], goals]),
                 np.concatenate([goals, goals]),
                 infos + infos,
-                indices=[0],
-            )[0]
-            rewards, success_rewards = np.split(np.asarray(both, dtype=np.float32), [n])
+            )
+            rewards, success_rewards = np.split(both, [n])
             dones = (rewards == success_rewards).astype(np.float32)
         else:
             # the new state depends on s_t and a_t, so r_t = reward(next_achieved_goal, new goal)
-            rewards = np.asarray(
-                self.env.env_method("compute_reward", next_obs["achieved_goal"], goals, infos, indices=[0])[0],
-                dtype=np.float32,
-            )
+            rewards = env_compute_reward(self.env, next_obs["achieved_goal"], goals, infos)
             dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
             if not self._warned_terminal_relabel and n > 0 and dones.any():
                 self._warned_terminal_relabel = True

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
-from sb3_ve.buffers import VirtualExperienceReplayBuffer
+from sb3_ve.buffers import VirtualExperienceReplayBuffer, env_compute_reward
 from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, SubgoalNetwork, VESACPolicy
 
 SelfVESAC = TypeVar("SelfVESAC", bound="VESAC")
@@ -298,8 +298,7 @@ class VESAC(SAC):
         assert isinstance(goal_space, spaces.Box)
         goals = np.stack([goal_space.sample() for _ in range(8)])
         others = np.stack([goal_space.sample() for _ in range(8)])
-        compute = lambda a, d: np.asarray(env.env_method("compute_reward", a, d, [{}] * len(a), indices=[0])[0], dtype=float)  # noqa: E731
-        at_goal, elsewhere = compute(goals, goals), compute(others, goals)
+        at_goal, elsewhere = env_compute_reward(env, goals, goals), env_compute_reward(env, others, goals)
         if not (np.all(at_goal == 0.0) and np.all(np.isin(elsewhere, (-1.0, 0.0)))):
             raise ValueError(
                 "VESAC uses |V(s, g)| as a distance and assumes the paper's reward convention: -1 per step until the goal, "
