@@ -18,21 +18,26 @@ Methods (:data:`METHODS`): ``sac_her`` (SB3 SAC + HerReplayBuffer), ``ve`` (VESA
 (virtual goals without the curriculum, ``virtual_goal_selection="uniform"``), ``ve_no_imitation``
 (``imitation_coef=0``: the VE buffer only).
 
-Suites (:data:`SUITES`) with their CPU-sized default budgets (override with ``--timesteps``). The
-times are rough estimates for one 2-core machine with 2 jobs, from ~80 env steps/s for SAC+HER and
-~30 for VESAC at batch 256 plus the evaluations; they are not measurements:
+Suites (:data:`SUITES`) with the CPU-sized budgets that produced the committed results (override with
+``--timesteps``). All but ``smoke`` run at the "CPU scale" (:data:`CPU_SCALE`): batch 128 and
+[128, 128] networks instead of the hyperparameter files' 256 and [256, 256] (paper: 2048 and larger
+networks), because VESAC trains at ~49 env steps/s there against ~22 at batch 256 (SB3 SAC+HER: ~131
+and ~60; measured on the 2-core VM, one torch thread each):
 
-* ``pointmaze``: point mass on U, S, W, Pi (xy goals), 4 methods x 3 seeds, 20k steps on U and 50k on
-  S, W, Pi; random- and hardest-task success. About 10 h.
-* ``stitch-u``: constrained point-mass U-maze (same-side training tasks, paper Fig. 8), 4 methods x 3
-  seeds, 30k steps; cross-side and hardest-task success. About 1.5 h.
-* ``antmaze-u``: AntMaze U with full-state goals, ``ve`` and ``sac_her`` x 3 seeds, 100k steps
-  (paper: 150k), evaluation every 10k steps; random- and hardest-task success. About 3 h.
+* ``pointmaze``: point mass on U, S, W, Pi (xy goals), ``sac_her`` and ``ve`` x 3 seeds, 10k steps on U
+  and 20k on S, W, Pi; 50 random-task and 10 hardest-task episodes every 5k steps (10k on S, W, Pi).
+* ``stitch-u``: constrained point-mass U-maze (same-side training tasks, paper Fig. 8), all 4 methods
+  x 3 seeds, 15k steps; cross-side and hardest-task success, 100 random, 10 hardest and 100
+  cross-side episodes every 5k steps.
+* ``antmaze-u``: AntMaze U with full-state goals, ``ve`` and ``sac_her`` x 1 seed, 100k steps
+  (paper: 150k, 5 seeds); 50 random and 10 hardest episodes every 25k steps.
 * ``smoke``: PointMaze U with 50-step episodes, tiny networks and batches, 400 steps, ``sac_her`` and
   ``ve`` x 2 seeds; for tests (well under a minute).
 
-Evaluation (all suites but ``smoke``): 100 random-task, 10 hardest-task and 100 cross-side episodes
-(paper §5.1), every 5k steps (10k for ``antmaze-u``).
+The paper evaluates on 100 random tasks; ``pointmaze`` and ``antmaze-u`` use 50 to fit the budget.
+The ablations ``ve_uniform`` and ``ve_no_imitation`` run on ``stitch-u``, where the question they
+answer (does stitching need the curriculum, the imitation?) is asked; ``--methods`` adds them
+elsewhere.
 
 Everything goes under ``<out>/<suite>/`` (``--out`` defaults to ``benchmarks/results``):
 
@@ -141,6 +146,7 @@ class Suite:
     :param timesteps: env id -> training steps (CPU-sized defaults)
     :param metrics: evaluation columns that are aggregated and plotted
     :param eval_freq: goal evaluation every this many steps
+    :param eval_freqs: env id -> evaluation frequency, where it differs from ``eval_freq``
     :param eval_episodes: evaluation episodes per task (``random``, ``hardest``, ``cross_side``)
     :param hyperparams: algo (or ``"all"``) -> overrides for every run of the suite, merged like a method's
     """
@@ -153,12 +159,19 @@ class Suite:
     timesteps: Mapping[str, int]
     metrics: tuple[str, ...]
     eval_freq: int = 5_000
+    eval_freqs: Mapping[str, int] = field(default_factory=dict)
     eval_episodes: Mapping[str, int] = field(default_factory=lambda: {"random": 100, "hardest": 10, "cross_side": 100})
     hyperparams: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
 
 _POINT_MAZES = tuple(f"sb3_ve/PointMaze-{maze}-v0" for maze in ("U", "S", "W", "Pi"))
 _ALL_METHODS = ("sac_her", "ve", "ve_uniform", "ve_no_imitation")
+
+#: Overrides of the benchmark suites (but ``smoke``): batch 128 and [128, 128] networks, to fit CPU budgets.
+CPU_SCALE: dict[str, dict[str, Any]] = {
+    "all": {"batch_size": 128, "policy_kwargs": {"net_arch": [128, 128]}},
+    "vesac": {"subgoal_net_arch": [128, 128]},
+}
 
 SUITES: dict[str, Suite] = {
     suite.name: suite
@@ -167,15 +180,19 @@ SUITES: dict[str, Suite] = {
             "pointmaze",
             "point mass on U, S, W, Pi: random- and hardest-task success",
             _POINT_MAZES,
-            _ALL_METHODS,
+            ("sac_her", "ve"),
             (0, 1, 2),
             {
-                "sb3_ve/PointMaze-U-v0": 20_000,
-                "sb3_ve/PointMaze-S-v0": 50_000,
-                "sb3_ve/PointMaze-W-v0": 50_000,
-                "sb3_ve/PointMaze-Pi-v0": 50_000,
+                "sb3_ve/PointMaze-U-v0": 10_000,
+                "sb3_ve/PointMaze-S-v0": 20_000,
+                "sb3_ve/PointMaze-W-v0": 20_000,
+                "sb3_ve/PointMaze-Pi-v0": 20_000,
             },
             ("success_random", "success_hardest"),
+            eval_freq=5_000,
+            eval_freqs={"sb3_ve/PointMaze-S-v0": 10_000, "sb3_ve/PointMaze-W-v0": 10_000, "sb3_ve/PointMaze-Pi-v0": 10_000},
+            eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
+            hyperparams=CPU_SCALE,
         ),
         Suite(
             "stitch-u",
@@ -183,18 +200,21 @@ SUITES: dict[str, Suite] = {
             ("sb3_ve/PointMaze-U-Constrained-v0",),
             _ALL_METHODS,
             (0, 1, 2),
-            {"sb3_ve/PointMaze-U-Constrained-v0": 30_000},
+            {"sb3_ve/PointMaze-U-Constrained-v0": 15_000},
             ("success_cross_side", "success_hardest"),
+            hyperparams=CPU_SCALE,
         ),
         Suite(
             "antmaze-u",
             "AntMaze U with full-state goals: random- and hardest-task success",
             ("sb3_ve/AntMaze-U-FullState-v0",),
             ("ve", "sac_her"),
-            (0, 1, 2),
+            (0,),
             {"sb3_ve/AntMaze-U-FullState-v0": 100_000},
             ("success_random", "success_hardest"),
-            eval_freq=10_000,
+            eval_freq=25_000,
+            eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
+            hyperparams=CPU_SCALE,
         ),
         Suite(
             "smoke",
@@ -365,7 +385,7 @@ def build_matrix(
                         int(seed),
                         int(budget),
                         hyperparams,
-                        suite.eval_freq,
+                        suite.eval_freqs.get(env, suite.eval_freq),
                         dict(suite.eval_episodes),
                     )
                 )
@@ -708,8 +728,17 @@ def run_suite(
     suite_dir.mkdir(parents=True, exist_ok=True)
     todo = [spec for spec in specs if not is_finished(suite_dir, spec)]
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    command = shlex.join(getattr(sys, "orig_argv", sys.argv))
+    # A suite can be filled by several invocations (resumes, or env/seed subsets run side by side):
+    # keep every one of them, with the runs it launched.
+    history: list[dict[str, Any]] = []
+    if (suite_dir / "meta.json").is_file():
+        previous = json.loads((suite_dir / "meta.json").read_text())
+        history = list(previous.get("invocations", []))
+    history.append({"command": command, "started": started, "launched": [spec.key for spec in todo]})
     meta = {
-        "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
+        "command": command,
+        "invocations": history,
         "started": started,
         "suite": asdict(suite),
         "selection": {"methods": methods, "envs": envs, "seeds": seeds, "timesteps": timesteps},

@@ -30,7 +30,10 @@ def test_suites_build_their_matrices():
         specs = build_matrix(suite)
         assert len(specs) == len(suite.envs) * len(suite.methods) * len(suite.seeds)
         assert {spec.env for spec in specs} == set(suite.envs)
-    specs = {spec.method: spec for spec in build_matrix(get_suite("pointmaze"), envs=["sb3_ve/PointMaze-U-v0"], seeds=[0])}
+    specs = {
+        spec.method: spec
+        for spec in build_matrix(get_suite("stitch-u"), envs=["sb3_ve/PointMaze-U-Constrained-v0"], seeds=[0])
+    }
     assert specs["sac_her"].algo == "sac" and specs["sac_her"].hyperparams["replay_buffer_class"] == "HerReplayBuffer"
     assert specs["ve_uniform"].hyperparams["replay_buffer_kwargs"] == {
         "virtual_fraction": 0.4,
@@ -38,7 +41,14 @@ def test_suites_build_their_matrices():
     }
     assert specs["ve_no_imitation"].hyperparams["imitation_coef"] == 0.0
     assert specs["ve"].hyperparams["imitation_coef"] == 0.1
-    assert {spec.timesteps for spec in specs.values()} == {20_000}
+    assert {spec.timesteps for spec in specs.values()} == {15_000}
+    # The CPU scale of the benchmark suites: batch 128, [128, 128] networks for actor, critic and pi^h.
+    assert all(spec.hyperparams["batch_size"] == 128 for spec in specs.values())
+    assert all(spec.hyperparams["policy_kwargs"]["net_arch"] == [128, 128] for spec in specs.values())
+    assert specs["ve"].hyperparams["subgoal_net_arch"] == [128, 128] and "subgoal_net_arch" not in specs["sac_her"].hyperparams
+    pointmaze = {(spec.env, spec.method): spec for spec in build_matrix(get_suite("pointmaze"), seeds=[0])}
+    assert pointmaze["sb3_ve/PointMaze-U-v0", "ve"].eval_freq == 5_000
+    assert pointmaze["sb3_ve/PointMaze-S-v0", "ve"].eval_freq == 10_000
     antmaze = build_matrix(get_suite("antmaze-u"), seeds=[0])
     assert all(
         spec.hyperparams["replay_buffer_kwargs"].get("task_feature_indices") == [0, 1]
