@@ -39,6 +39,9 @@ from sb3_ve.density import TaskDensityModel, task_features
 VIRTUAL_GOAL_SELECTIONS = ("density", "uniform")
 RELABEL_DONES = ("keep", "success")
 _GOAL_KEYS = ("achieved_goal", "desired_goal")
+#: Paired goal states of envs whose goals are images (e.g. ``sb3_ve/PixelPush-v0``): the buffer relabels
+#: them together with the goal images, from the same source transition, and rewards are computed on them.
+GOAL_STATE_KEYS = ("achieved_goal_state", "desired_goal_state")
 # Rejection rounds for candidates that fell in their row's own episode, before the exact redraw.
 _REJECTION_ROUNDS = 2
 
@@ -64,14 +67,39 @@ def check_goal_observation_space(observation_space: spaces.Space) -> spaces.Dict
             f"The observation space is missing the key(s) {missing}; it has {list(observation_space.spaces)}. "
             "Goal relabeling replaces 'desired_goal' with an 'achieved_goal' of another step, so both must exist."
         )
-    ag_shape = observation_space.spaces["achieved_goal"].shape
-    dg_shape = observation_space.spaces["desired_goal"].shape
-    if ag_shape != dg_shape:
+    paired = [key for key in GOAL_STATE_KEYS if key in observation_space.spaces]
+    if len(paired) == 1:
         raise ValueError(
-            f"'achieved_goal' {ag_shape} and 'desired_goal' {dg_shape} must have the same shape: an achieved goal "
-            "is used as a desired goal when relabeling."
+            f"The observation space has {paired[0]!r} but not its pair: paired goal states need both {GOAL_STATE_KEYS}."
+        )
+    pairs = [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if paired else [])
+    for achieved_key, desired_key in pairs:
+        ag_shape = observation_space.spaces[achieved_key].shape
+        dg_shape = observation_space.spaces[desired_key].shape
+        if ag_shape != dg_shape:
+            raise ValueError(
+                f"{achieved_key!r} {ag_shape} and {desired_key!r} {dg_shape} must have the same shape: an achieved goal "
+                "is used as a desired goal when relabeling."
+            )
+    reward_goal = observation_space.spaces[reward_goal_keys(observation_space)[1]]
+    if not isinstance(reward_goal, spaces.Box) or len(reward_goal.shape) != 1:
+        raise ValueError(
+            f"compute_reward needs vector goals, but 'desired_goal' is {reward_goal}. For image goals, also return the "
+            f"paired low-dimensional goal states under the keys {GOAL_STATE_KEYS}: the buffer relabels them with the "
+            "images and computes rewards on them (positions cannot be read from pixels), see sb3_ve/PixelPush-v0."
         )
     return observation_space
+
+
+def reward_goal_keys(observation_space: spaces.Dict) -> tuple[str, str]:
+    """
+    The observation keys whose values ``compute_reward(achieved, desired, info)`` takes.
+
+    :param observation_space: goal-conditioned Dict observation space
+    :return: :data:`GOAL_STATE_KEYS` where the space has them (image goals with paired states),
+        else ``("achieved_goal", "desired_goal")``
+    """
+    return GOAL_STATE_KEYS if GOAL_STATE_KEYS[0] in observation_space.spaces else _GOAL_KEYS
 
 
 def env_compute_reward(
@@ -102,7 +130,7 @@ def check_vectorised_compute_reward(env: VecEnv, observation_space: spaces.Dict)
     :param observation_space: its goal-conditioned observation space
     :raises ValueError: if ``compute_reward`` fails on a batch or does not return shape (batch,)
     """
-    goal_space = observation_space.spaces["desired_goal"]
+    goal_space = observation_space.spaces[reward_goal_keys(observation_space)[1]]
     batch = 3
     achieved = np.stack([goal_space.sample() for _ in range(batch)])
     desired = np.stack([goal_space.sample() for _ in range(batch)])
@@ -133,6 +161,13 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
 
     **Rewards** of every relabeled row are recomputed with the env's vectorised
     ``compute_reward(next_achieved_goal, new_goal, infos)``.
+
+    **Image goals** (paired goal representations): when the observation space also has
+    ``achieved_goal_state`` and ``desired_goal_state`` (:data:`GOAL_STATE_KEYS`), a relabeled row
+    takes both the goal image and the goal state from the same source transition, rewards are
+    ``compute_reward(next_achieved_goal_state, new_goal_state, infos)``, and the task density is
+    fitted on the goal states. The policy must not read the state keys (VESAC's image extractor
+    ignores them).
 
     **Terminal flags of relabeled rows** (``relabel_dones``): a stored termination belongs to the
     goal the episode was collected with.
@@ -270,7 +305,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         self.density_band = (low, high)
         self.relabel_dones = relabel_dones
         self.task_feature_indices = None if task_feature_indices is None else [int(i) for i in task_feature_indices]
-        goal_dim = get_flattened_obs_dim(observation_space.spaces["desired_goal"])
+        #: keys of the goals that rewards and task features are computed on (the paired states for image goals)
+        self.reward_goal_keys = reward_goal_keys(observation_space)
+        goal_dim = get_flattened_obs_dim(observation_space.spaces[self.reward_goal_keys[1]])
         if self.task_feature_indices is not None and any(not 0 <= i < goal_dim for i in self.task_feature_indices):
             raise ValueError(
                 f"task_feature_indices {self.task_feature_indices} out of range for goals of dimension {goal_dim}."
@@ -331,9 +368,38 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         """Whether the flow has had ``density_warmup_updates`` updates and its scores are used."""
         return self.density.n_updates >= self.density_warmup_updates
 
+    @property
+    def paired_goals(self) -> bool:
+        """Whether goals are images with paired goal states (:data:`GOAL_STATE_KEYS`)."""
+        return self.reward_goal_keys == GOAL_STATE_KEYS
+
     def task_features(self, achieved_goal: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Task features ``[proj(achieved_goal(s)), proj(g)]`` of the density model."""
+        """Task features ``[proj(achieved_goal(s)), proj(g)]`` of the density model (goal states for image goals)."""
         return task_features(achieved_goal, goal, self.task_feature_indices)
+
+    def _goal_indices(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Where HER's actual goals (Eq. 4) of the rows come from: HerReplayBuffer._sample_goals's draw
+        (same strategies, same random stream), returning the source transitions instead of the goals,
+        so that paired goal images and states are taken from the same step.
+
+        :return: buffer positions and env columns of the goal transitions
+        """
+        batch_ep_start = self.ep_start[batch_indices, env_indices]
+        batch_ep_length = self.ep_length[batch_indices, env_indices]
+        if self.goal_selection_strategy == GoalSelectionStrategy.FINAL:
+            in_episode = batch_ep_length - 1
+        elif self.goal_selection_strategy == GoalSelectionStrategy.FUTURE:
+            current = (batch_indices - batch_ep_start) % self.buffer_size
+            in_episode = np.random.randint(current, batch_ep_length)
+        elif self.goal_selection_strategy == GoalSelectionStrategy.EPISODE:
+            in_episode = np.random.randint(0, batch_ep_length)
+        else:
+            raise ValueError(f"Strategy {self.goal_selection_strategy} for sampling goals not supported!")
+        return (in_episode + batch_ep_start) % self.buffer_size, env_indices
+
+    def _sample_goals(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
+        return self.next_observations["achieved_goal"][self._goal_indices(batch_indices, env_indices)]
 
     def _valid_indices(self) -> np.ndarray:
         is_valid = self.ep_length > 0
@@ -368,17 +434,17 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         relabel_env, real_env = np.split(env_indices, [n_relabel])
 
         real_data = self._get_real_samples(real_batch, real_env, env)
-        goals = self._sample_goals(relabel_batch[:n_actual], relabel_env[:n_actual])
+        goal_batch, goal_env = self._goal_indices(relabel_batch[:n_actual], relabel_env[:n_actual])
         n_realized_virtual = 0
         if n_virtual > 0:
-            virtual_goals, is_virtual = self.sample_virtual_goals(
+            virtual_batch, virtual_env, is_virtual = self.sample_virtual_goal_indices(
                 relabel_batch[n_actual:], relabel_env[n_actual:], valid_indices
             )
             n_realized_virtual = int(is_virtual.sum())
-            goals = np.concatenate([goals, virtual_goals])
-        relabeled_data, relabeled_obs_ag = self._get_relabeled_samples(relabel_batch, relabel_env, goals, env)
+            goal_batch, goal_env = np.concatenate([goal_batch, virtual_batch]), np.concatenate([goal_env, virtual_env])
+        relabeled_data, relabeled_tasks = self._get_relabeled_samples(relabel_batch, relabel_env, goal_batch, goal_env, env)
 
-        self._record_tasks(real_batch, real_env, relabeled_obs_ag, goals)
+        self._record_tasks(real_batch, real_env, *relabeled_tasks)
         self._stats["rows"] += batch_size
         self._stats["virtual_rows"] += n_realized_virtual
 
@@ -399,7 +465,22 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         self, batch_indices: np.ndarray, env_indices: np.ndarray, valid_indices: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """
-        Virtual goals (Eq. 5, j != i) for the transitions at ``(batch_indices, env_indices)``.
+        Virtual goals (Eq. 5, j != i) for the transitions at ``(batch_indices, env_indices)``: the
+        ``achieved_goal`` of the transitions chosen by :meth:`sample_virtual_goal_indices`.
+
+        :param batch_indices: buffer positions of the rows
+        :param env_indices: env columns of the rows
+        :param valid_indices: flat indices of the valid transitions (computed if None)
+        :return: goals (n, goal_dim) and a boolean mask (n,) of rows that got a virtual goal
+        """
+        goal_batch, goal_env, is_virtual = self.sample_virtual_goal_indices(batch_indices, env_indices, valid_indices)
+        return self.next_observations["achieved_goal"][goal_batch, goal_env], is_virtual
+
+    def sample_virtual_goal_indices(
+        self, batch_indices: np.ndarray, env_indices: np.ndarray, valid_indices: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Source transitions of the virtual goals (Eq. 5, j != i) of the rows at ``(batch_indices, env_indices)``.
 
         Candidates are ``next_achieved_goal`` of uniformly drawn valid transitions (transitions of
         finished, not overwritten episodes) of *other* episodes. With ``"density"`` selection and a
@@ -415,7 +496,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         :param batch_indices: buffer positions of the rows
         :param env_indices: env columns of the rows
         :param valid_indices: flat indices of the valid transitions (computed if None)
-        :return: goals (n, goal_dim) and a boolean mask (n,) of rows that got a virtual goal
+        :return: buffer positions and env columns (n,) of the goal transitions (their next
+            ``achieved_goal``, and goal state, is the goal), and a boolean mask (n,) of rows that got a
+            virtual goal
         """
         if valid_indices is None:
             valid_indices = self._valid_indices()
@@ -443,13 +526,14 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                 cand_batch, cand_env, same_episode, env_indices, row_ep_start[:, 0], valid_indices
             )
         usable = ~same_episode
-        cand_goals = self.next_observations["achieved_goal"][cand_batch, cand_env]  # (n, n_cand, goal_dim)
+        achieved_key = self.reward_goal_keys[0]
 
         keys = np.random.random_sample((n, n_cand))
         if use_density:
             self._stats["scored_rows"] += n
             if self.density_ready:
-                obs_ag = self.observations["achieved_goal"][batch_indices, env_indices]
+                obs_ag = self.observations[achieved_key][batch_indices, env_indices]
+                cand_goals = self.next_observations[achieved_key][cand_batch, cand_env]  # (n, n_cand, goal_dim)
                 features = self.task_features(np.repeat(obs_ag[:, None], n_cand, axis=1), cand_goals)
                 log_e = self.density.log_density(features.reshape(n * n_cand, -1)).reshape(n, n_cand)
                 in_band = self.density_filter(log_e, usable)
@@ -464,10 +548,11 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             chooser = usable
         choice = np.argmax(np.where(chooser, keys, -1.0), axis=1)
         is_virtual = chooser[np.arange(n), choice]
-        goals = cand_goals[np.arange(n), choice]
+        goal_batch, goal_env = cand_batch[np.arange(n), choice], cand_env[np.arange(n), choice]
         if not is_virtual.all():
             # No other finished episode: keep an actual goal rather than a same-episode "virtual" one.
-            goals[~is_virtual] = self._sample_goals(batch_indices[~is_virtual], env_indices[~is_virtual])
+            actual_batch, actual_env = self._goal_indices(batch_indices[~is_virtual], env_indices[~is_virtual])
+            goal_batch[~is_virtual], goal_env[~is_virtual] = actual_batch, actual_env
             if not self._warned_single_episode:
                 self._warned_single_episode = True
                 warnings.warn(
@@ -475,7 +560,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
                     "goals instead. The realized share is logged as train/virtual_fraction; raise learning_starts "
                     "above two episode lengths to avoid this."
                 )
-        return goals, is_virtual
+        return goal_batch, goal_env, is_virtual
 
     def _redraw_from_other_episodes(
         self,
@@ -530,26 +615,38 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         return ok & (e > low * mean) & (e < high * mean)
 
     def _get_relabeled_samples(
-        self, batch_indices: np.ndarray, env_indices: np.ndarray, goals: np.ndarray, env: VecNormalize | None = None
-    ) -> tuple[DictReplayBufferSamples, np.ndarray]:
+        self,
+        batch_indices: np.ndarray,
+        env_indices: np.ndarray,
+        goal_batch: np.ndarray,
+        goal_env: np.ndarray,
+        env: VecNormalize | None = None,
+    ) -> tuple[DictReplayBufferSamples, tuple[np.ndarray, np.ndarray]]:
         """
-        Rows at ``(batch_indices, env_indices)`` with their desired goal replaced by ``goals``.
+        Rows at ``(batch_indices, env_indices)`` with their desired goal replaced by the next achieved
+        goal of the transitions at ``(goal_batch, goal_env)`` (for image goals: the goal image and the
+        goal state, both from that transition).
 
-        Rewards come from one vectorised ``compute_reward(next_achieved_goal, goal, infos)`` call;
-        terminal flags follow ``relabel_dones``.
+        Rewards come from one vectorised ``compute_reward(next_achieved_goal, goal, infos)`` call (on
+        the goal states for image goals); terminal flags follow ``relabel_dones``.
 
-        :return: the samples and the (unnormalized) ``achieved_goal`` of the observations
+        :return: the samples, and the (unnormalized) tasks (achieved goal of s, new goal) that rewards
+            and task features are computed on
         """
         obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.observations.items()}
         next_obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.next_observations.items()}
-        obs_ag = obs["achieved_goal"]
         n = len(batch_indices)
         if self.copy_info_dict:
             infos = list(copy.deepcopy(self.infos[batch_indices, env_indices]))
         else:
             infos = [{} for _ in range(n)]
-        obs["desired_goal"] = goals
-        next_obs["desired_goal"] = goals
+        pairs = [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if self.paired_goals else [])
+        for achieved_key, desired_key in pairs:
+            new_goal = self.next_observations[achieved_key][goal_batch, goal_env]
+            obs[desired_key] = new_goal
+            next_obs[desired_key] = new_goal
+        achieved_key, desired_key = self.reward_goal_keys
+        obs_ag, goals = obs[achieved_key], obs[desired_key]
         assert self.env is not None, (
             "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
             "call set_env(env) after loading."
@@ -558,7 +655,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             # One call: rewards of (s', g) and the reward of a reached goal (g, g).
             both = env_compute_reward(
                 self.env,
-                np.concatenate([next_obs["achieved_goal"], goals]),
+                np.concatenate([next_obs[achieved_key], goals]),
                 np.concatenate([goals, goals]),
                 infos + infos,
             )
@@ -566,7 +663,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             dones = (rewards == success_rewards).astype(np.float32)
         else:
             # the new state depends on s_t and a_t, so r_t = reward(next_achieved_goal, new goal)
-            rewards = env_compute_reward(self.env, next_obs["achieved_goal"], goals, infos)
+            rewards = env_compute_reward(self.env, next_obs[achieved_key], goals, infos)
             dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
             if not self._warned_terminal_relabel and n > 0 and dones.any():
                 self._warned_terminal_relabel = True
@@ -584,7 +681,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             dones=self.to_torch(dones).reshape(-1, 1),
             rewards=self.to_torch(self._normalize_reward(rewards.reshape(-1, 1), env)),  # type: ignore[arg-type]
         )
-        return samples, obs_ag
+        return samples, (obs_ag, goals)
 
     def _record_tasks(
         self, real_batch: np.ndarray, real_env: np.ndarray, relabeled_obs_ag: np.ndarray, relabeled_goals: np.ndarray
@@ -592,8 +689,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         """Push the batch's tasks into ``B_l`` and train the flow on schedule (Alg. 1, lines 5-6)."""
         if self.virtual_goal_selection != "density" or self.virtual_fraction == 0.0:
             return
+        achieved_key, desired_key = self.reward_goal_keys
         real_features = self.task_features(
-            self.observations["achieved_goal"][real_batch, real_env], self.observations["desired_goal"][real_batch, real_env]
+            self.observations[achieved_key][real_batch, real_env], self.observations[desired_key][real_batch, real_env]
         )
         self.density.push(np.concatenate([real_features, self.task_features(relabeled_obs_ag, relabeled_goals)]))
         self.n_samples += 1

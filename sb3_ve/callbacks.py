@@ -146,7 +146,7 @@ def subgoal_error(model: Any, oracle: MazeOracle, observations: Mapping[str, np.
     """
     MSE between the xy of a VESAC subgoal network's mean subgoal and the oracle subgoal (App. D.1).
 
-    :param model: a :class:`~sb3_ve.VESAC` model (it needs ``subgoal_net`` and ``policy.obs_to_tensor``),
+    :param model: a :class:`~sb3_ve.VESAC` model (it needs ``policy.plan`` and ``policy.obs_to_tensor``),
         trained without observation normalisation
     :param oracle: the env's oracle (``env.unwrapped.oracle``)
     :param observations: batch of goal-conditioned observations (dict of arrays with a leading batch dim)
@@ -160,7 +160,7 @@ def subgoal_error(model: Any, oracle: MazeOracle, observations: Mapping[str, np.
         batch = {key: np.asarray(value[start : start + batch_size]) for key, value in observations.items()}
         obs_tensor, _ = model.policy.obs_to_tensor(batch)
         with th.no_grad():
-            mean, _ = model.subgoal_net(obs_tensor)
+            mean, _ = model.policy.plan(obs_tensor)
         subgoals = mean[:, mean.shape[1] // 2].cpu().numpy()
         errors.append(oracle.subgoal_mse(subgoals, batch, batch["desired_goal"]) * len(batch["desired_goal"]))
     return float(np.sum(errors) / n)

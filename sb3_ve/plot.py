@@ -316,9 +316,9 @@ def plot_subgoals(
     batch = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
     obs_tensor, _ = model.policy.obs_to_tensor(batch)
     with th.no_grad():
-        mean, _ = model.subgoal_net(obs_tensor)
-    obs_dim = model.subgoal_net.obs_dim
-    subgoals_xy = mean[..., obs_dim : obs_dim + 2].cpu().numpy()  # (n_tasks, k, 2)
+        mean, _ = model.policy.plan(obs_tensor)
+    # a vector env's subgoal is a state [observation, achieved_goal]: its goal part starts with the xy
+    subgoals_xy = model.policy.goal_of_state(mean)[..., :2].cpu().numpy()  # (n_tasks, k, 2)
     oracle_xy = oracle.subgoal_xy(batch, batch["desired_goal"])
     fig = Figure(figsize=(5.5, 5))
     ax = fig.subplots()

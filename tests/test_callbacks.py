@@ -125,7 +125,7 @@ def test_subgoal_error_is_the_oracle_mse(trained_vesac):
     observations = callback.recorders["random"].observations
     states = {key: np.stack([obs[key] for obs in observations]) for key in observations[0]}
     oracle = callback.oracle
-    mean, _ = model.subgoal_net(model.policy.obs_to_tensor(states)[0])
+    mean, _ = model.policy.plan(model.policy.obs_to_tensor(states)[0])
     expected = oracle.subgoal_mse(mean[:, 0].detach().numpy(), states, states["desired_goal"])
     assert subgoal_error(model, oracle, states, batch_size=7) == pytest.approx(expected, rel=1e-5)
 

@@ -16,6 +16,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.vesac.extractors import TaskRepresentation
 from sb3_ve.vesac.vesac import gaussian_kl
 
 gym.register_envs(gymnasium_robotics)
@@ -82,8 +83,11 @@ def test_distance_and_subgoal_cost():
     model.learn(100)
     data = model.replay_buffer.sample(16)
     obs = data.observations
-    state = {k: obs[k].float() for k in ("observation", "achieved_goal")}
-    dist = model.distance(state, obs["desired_goal"].float())
+    task = model.policy.represent(obs)
+    # vector envs: z_s = [observation, achieved_goal], z_g = desired_goal
+    th.testing.assert_close(task.state, th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float())
+    th.testing.assert_close(task.goal, obs["desired_goal"].float())
+    dist = model.distance(task)
     with th.no_grad():
         full = {k: v.float() for k, v in obs.items()}
         q = th.cat(model.critic(full, model.actor(full, deterministic=True)), dim=1).min(dim=1)[0]
@@ -91,17 +95,18 @@ def test_distance_and_subgoal_cost():
     assert (dist >= 0).all() and (dist <= 100).all()
     # another convention through value_bounds: distance = v_max - clamp(V), zero at v_max
     model._v_min, model._v_max = -50.0, -10.0
-    assert th.allclose(model.distance(state, obs["desired_goal"].float()), -10.0 - q.clamp(-50.0, -10.0))
+    assert th.allclose(model.distance(task), -10.0 - q.clamp(-50.0, -10.0))
     model._v_min, model._v_max = -100.0, 0.0
     # cost of a subgoal sequence = ||[|V(s, sg)|, |V(sg, g)|]||_inf for k = 1
     subgoal = th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float()[th.randperm(16)]
-    cost = model.subgoal_cost(obs, subgoal[:, None, None])[:, 0]
-    parts = model.policy.split_state(subgoal)
-    leg1 = model.distance(state, parts["achieved_goal"])
-    leg2 = model.distance(parts, obs["desired_goal"].float())
+    cost = model.subgoal_cost(task, subgoal[:, None, None])[:, 0]
+    sg_goal = subgoal[:, -obs["achieved_goal"].shape[-1] :]  # the goal a subgoal state achieves: its achieved_goal
+    th.testing.assert_close(model.policy.goal_of_state(subgoal), sg_goal)
+    leg1 = model.distance(TaskRepresentation(task.state, sg_goal))
+    leg2 = model.distance(TaskRepresentation(subgoal, task.goal))
     assert th.allclose(cost, th.maximum(leg1, leg2), atol=1e-5)
     model.subgoal_p_norm = 2.0
-    cost2 = model.subgoal_cost(obs, subgoal[:, None, None])[:, 0]
+    cost2 = model.subgoal_cost(task, subgoal[:, None, None])[:, 0]
     assert th.allclose(cost2, th.sqrt(leg1**2 + leg2**2), atol=1e-4)
 
 
@@ -114,7 +119,7 @@ def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, 
     """
     model = small_vesac(n_subgoal_candidates=8, subgoal_learning_rate=1e-2, subgoal_weighting=weighting)
     model.learn(100)
-    obs = model.replay_buffer.sample(64).observations
+    obs = model.policy.represent(model.replay_buffer.sample(64).observations)
     target_state = th.full((model.subgoal_net.state_dim,), 0.5)
 
     def fake_cost(obs_, subgoals):  # cost = distance to a fixed "ideal" subgoal
@@ -173,16 +178,17 @@ def test_kl_term_uses_target_actor_and_planned_subgoals():
     model = small_vesac()
     model.learn(100)
     obs = model.replay_buffer.sample(8).observations
-    mean_h, log_std_h = model.subgoal_net(obs)
+    task = model.policy.represent(obs)
+    mean_h, log_std_h = model.policy.plan(obs)
     subgoals = model._kl_subgoals(obs, mean_h.detach(), log_std_h.detach())
     assert subgoals.shape == (8, model.n_subgoal_samples, 1, model.subgoal_net.state_dim)
     mean_pi, log_std_pi, _ = model.actor.get_action_dist_params(obs)
-    kl = model._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+    kl = model._imitation_kl(task, subgoals, mean_pi, log_std_pi)
     # by hand, row by row
     expected = []
     for b in range(8):
         for i in range(model.n_subgoal_samples):
-            sg_goal = model.policy.split_state(subgoals[b, i, 0])["achieved_goal"]
+            sg_goal = subgoals[b, i, 0, -obs["achieved_goal"].shape[-1] :]  # the subgoal state's achieved_goal
             prior_obs = {
                 "observation": obs["observation"][b : b + 1].float(),
                 "achieved_goal": obs["achieved_goal"][b : b + 1].float(),
@@ -193,7 +199,7 @@ def test_kl_term_uses_target_actor_and_planned_subgoals():
     assert kl.item() == pytest.approx(th.cat(expected).mean().item(), rel=1e-4)
     # the prior is the target actor, so perturbing the online actor's target does change it
     model.prior = "current"
-    kl_current = model._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+    kl_current = model._imitation_kl(task, subgoals, mean_pi, log_std_pi)
     assert kl_current.item() != pytest.approx(kl.item(), rel=1e-6)
 
 
@@ -209,7 +215,7 @@ def test_subgoal_sources_random_and_oracle():
     model.learn(80)
     assert calls and all(n == 32 for n in calls)
     obs = model.replay_buffer.sample(4).observations
-    mean_h, log_std_h = model.subgoal_net(obs)
+    mean_h, log_std_h = model.policy.plan(obs)
     sg = model._kl_subgoals(obs, mean_h, log_std_h)
     np.testing.assert_allclose(sg[:, 0, 0, -2:].numpy(), obs["desired_goal"].numpy(), rtol=1e-6)
     model_random = small_vesac(subgoal_source="random")
@@ -306,5 +312,5 @@ def test_k_and_p_variants(n_subgoals, p):
     model = small_vesac(n_subgoals=n_subgoals, subgoal_p_norm=p)
     model.set_logger(Logger(None, []))
     model.learn(100, reset_num_timesteps=False)
-    assert model.subgoal_net(model.replay_buffer.sample(4).observations)[0].shape[1] == n_subgoals
+    assert model.policy.plan(model.replay_buffer.sample(4).observations)[0].shape[1] == n_subgoals
     assert np.isfinite(model.logger.name_to_value["train/subgoal_loss"])

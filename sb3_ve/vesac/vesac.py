@@ -29,7 +29,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
 
-from sb3_ve.buffers import VirtualExperienceReplayBuffer, env_compute_reward
+from sb3_ve.buffers import VirtualExperienceReplayBuffer, env_compute_reward, reward_goal_keys
+from sb3_ve.vesac.extractors import ImageGoalExtractor, TaskRepresentation
 from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, SubgoalNetwork, VESACPolicy
 
 SelfVESAC = TypeVar("SelfVESAC", bound="VESAC")
@@ -276,6 +277,11 @@ class VESAC(SAC):
                 **self.replay_buffer_kwargs,
             )
         super()._setup_model()
+        if self.subgoal_source == "oracle" and isinstance(self.policy.task_extractor, ImageGoalExtractor):
+            raise ValueError(
+                "subgoal_source='oracle' gives subgoal state vectors, but with image goals subgoals are latents of the "
+                "encoder: use subgoal_source='planned' or 'random' for image-goal envs."
+            )
         if self.env is not None and self.value_bounds is None:
             self._check_reward_convention(self.env)
         self._v_min, self._v_max = self.value_bounds if self.value_bounds is not None else (-1.0 / (1.0 - self.gamma), 0.0)
@@ -294,7 +300,7 @@ class VESAC(SAC):
 
     def _check_reward_convention(self, env: VecEnv) -> None:
         """Check r = -1 per step until the goal, 0 at the goal (§3.1), on which ``|V|`` as a distance rests."""
-        goal_space = self.observation_space.spaces["desired_goal"]  # type: ignore[attr-defined]
+        goal_space = self.observation_space.spaces[reward_goal_keys(self.observation_space)[1]]  # type: ignore[arg-type]
         assert isinstance(goal_space, spaces.Box)
         goals = np.stack([goal_space.sample() for _ in range(8)])
         others = np.stack([goal_space.sample() for _ in range(8)])
@@ -333,9 +339,14 @@ class VESAC(SAC):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             obs = data.observations
             discounts = data.discounts if data.discounts is not None else self.gamma
+            # The tasks (s, g) as representations (z_s, z_g): [observation, achieved_goal] and desired_goal
+            # for vector envs, latents of the shared encoder for images. Only the critic loss below trains
+            # the encoder (App. G), so everything else works on these detached representations.
+            with th.no_grad():
+                task = self.policy.represent(obs)
 
             # pi(.|s, g): one actor pass gives the action for SAC's loss and the Gaussian for the KL
-            mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(obs)
+            mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(task)
             actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_pi, log_std_pi)  # type: ignore[call-arg]
             log_prob = log_prob.reshape(-1, 1)
 
@@ -367,8 +378,8 @@ class VESAC(SAC):
             logs["critic_loss"].append(critic_loss.item())
 
             # --- 3. Subgoal network pi^h (self-supervised subgoal planning, Eq. 6-8)
-            subgoal_mean, subgoal_log_std = self.subgoal_net(obs)
-            subgoal_loss, advantage, distance = self._subgoal_loss(obs, subgoal_mean, subgoal_log_std)
+            subgoal_mean, subgoal_log_std = self.subgoal_net(task)
+            subgoal_loss, advantage, distance = self._subgoal_loss(task, subgoal_mean, subgoal_log_std)
             self.subgoal_net.optimizer.zero_grad()
             subgoal_loss.backward()
             self.subgoal_net.optimizer.step()
@@ -377,11 +388,11 @@ class VESAC(SAC):
             logs["subgoal_distance"].append(distance)
 
             # --- 4. Actor (policy improvement with subgoal-conditioned imitation, Eq. 9)
-            min_q_pi = th.min(th.cat(self.critic(obs, actions_pi), dim=1), dim=1, keepdim=True)[0]
+            min_q_pi = th.min(th.cat(self.critic(task, actions_pi), dim=1), dim=1, keepdim=True)[0]
             actor_loss = (ent_coef * log_prob - min_q_pi).mean()
             if self.imitation_coef > 0:
                 subgoals = self._kl_subgoals(obs, subgoal_mean.detach(), subgoal_log_std.detach())
-                kl = self._imitation_kl(obs, subgoals, mean_pi, log_std_pi)
+                kl = self._imitation_kl(task, subgoals, mean_pi, log_std_pi)
                 actor_loss = actor_loss + self.imitation_coef * kl
                 logs["kl_imitation"].append(kl.item())
             self.actor.optimizer.zero_grad()
@@ -404,46 +415,42 @@ class VESAC(SAC):
 
     # ------------------------------------------------------------------ pieces of the update
     @th.no_grad()
-    def distance(self, state: dict[str, th.Tensor], goal: th.Tensor) -> th.Tensor:
+    def distance(self, task: TaskRepresentation) -> th.Tensor:
         """
         Discounted distance ``|V(s, g)|`` with V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g), clamped to ``value_bounds``.
 
         Computed as ``v_max - clamp(V, v_min, v_max)``: with the paper's convention (v_max = 0) this is
         exactly ``|V|``, and with ``value_bounds`` for another convention it stays >= 0, zero at the goal.
 
-        :param state: ``observation`` and ``achieved_goal`` tensors (n, ...)
-        :param goal: goals (n, goal_dim)
+        :param task: representations (z_s, z_g) of n tasks, see :meth:`VESACPolicy.represent`
         :return: (n,) distances
         """
-        obs = VESACPolicy.goal_conditioned_obs(state, goal)
-        actions = self.actor(obs, deterministic=True)
-        value = th.min(th.cat(self.critic(obs, actions), dim=1), dim=1)[0]
+        actions = self.actor(task, deterministic=True)
+        value = th.min(th.cat(self.critic(task, actions), dim=1), dim=1)[0]
         return self._v_max - value.clamp(self._v_min, self._v_max)
 
-    def subgoal_cost(self, obs: dict[str, th.Tensor], subgoals: th.Tensor) -> th.Tensor:
+    def subgoal_cost(self, task: TaskRepresentation, subgoals: th.Tensor) -> th.Tensor:
         """
         ``d(s, {sg}_k, g) = || [|V(s, sg_1)|, |V(sg_1, sg_2)|, ..., |V(sg_k, g)|] ||_p`` (Eq. 6-7).
 
-        All k + 1 legs of all sequences are evaluated in one batched actor and critic pass.
+        All k + 1 legs of all sequences are evaluated in one batched actor and critic pass. A leg
+        starts at a state representation and ends at a goal representation: that of ``g``, or the
+        goal a subgoal achieves (:meth:`VESACPolicy.goal_of_state`).
 
-        :param obs: batch of observations (B, ...) giving s and g
+        :param task: representations (z_s, z_g) of the batch (B rows)
         :param subgoals: subgoal sequences (B, m, k, state_dim): m sequences per row
         :return: (B, m) costs
         """
         batch, m, k, state_dim = subgoals.shape
-        split = self.policy.split_state
-        start = {key: obs[key].float() for key in ("observation", "achieved_goal")}
-        s = th.cat([start["observation"], start["achieved_goal"]], dim=-1)
         # legs: from [s, sg_1, ..., sg_k] to [sg_1, ..., sg_k, g]
-        froms = th.cat([s[:, None, None].expand(batch, m, 1, state_dim), subgoals], dim=2)  # (B, m, k+1, S)
-        to_goals = th.cat(
-            [split(subgoals)["achieved_goal"], obs["desired_goal"].float()[:, None, None].expand(batch, m, 1, -1)], dim=2
-        )
-        legs = self.distance(split(froms.reshape(-1, state_dim)), to_goals.reshape(batch * m * (k + 1), -1))
+        froms = th.cat([task.state[:, None, None].expand(batch, m, 1, state_dim), subgoals], dim=2)  # (B, m, k+1, S)
+        goal_dim = task.goal.shape[-1]
+        to_goals = th.cat([self.policy.goal_of_state(subgoals), task.goal[:, None, None].expand(batch, m, 1, goal_dim)], dim=2)
+        legs = self.distance(TaskRepresentation(froms.reshape(-1, state_dim), to_goals.reshape(batch * m * (k + 1), goal_dim)))
         return th.linalg.vector_norm(legs.view(batch, m, k + 1), ord=self.subgoal_p_norm, dim=-1)
 
     def _subgoal_loss(
-        self, obs: dict[str, th.Tensor], subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor
+        self, task: TaskRepresentation, subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor
     ) -> tuple[th.Tensor, float, float]:
         """
         AWR-style loss of pi^h (Eq. 8): pull pi^h toward the lowest-cost buffer candidate of each row,
@@ -456,7 +463,7 @@ class VESAC(SAC):
             batch, self.n_subgoal_candidates, self.n_subgoals, -1
         )
         with th.no_grad():
-            costs = self.subgoal_cost(obs, th.cat([subgoal_mean.detach()[:, None], candidates], dim=1))  # (B, 1 + C)
+            costs = self.subgoal_cost(task, th.cat([subgoal_mean.detach()[:, None], candidates], dim=1))  # (B, 1 + C)
             mean_cost, candidate_costs = costs[:, 0], costs[:, 1:]
             best = candidate_costs.argmin(dim=1)
             rows = th.arange(batch, device=best.device)
@@ -470,10 +477,10 @@ class VESAC(SAC):
         loss = -(weights * log_prob).sum()
         return loss, advantage.mean().item(), mean_cost.mean().item()
 
+    @th.no_grad()
     def _buffer_states(self, n: int) -> th.Tensor:
-        """n random buffer states as subgoal vectors [observation, achieved_goal] (n, state_dim)."""
-        states = self.replay_buffer.sample_states(n, env=self._vec_normalize_env)
-        return th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
+        """n random buffer states as subgoals: their state representations (n, state_dim)."""
+        return self.policy.represent_states(self.replay_buffer.sample_states(n, env=self._vec_normalize_env))
 
     @th.no_grad()
     def _kl_subgoals(self, obs: dict[str, th.Tensor], subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor) -> th.Tensor:
@@ -497,27 +504,28 @@ class VESAC(SAC):
         return th.as_tensor(oracle, device=self.device)
 
     def _imitation_kl(
-        self, obs: dict[str, th.Tensor], subgoals: th.Tensor, mean_pi: th.Tensor, log_std_pi: th.Tensor
+        self, task: TaskRepresentation, subgoals: th.Tensor, mean_pi: th.Tensor, log_std_pi: th.Tensor
     ) -> th.Tensor:
         """
         (1 / k) sum_i KL(pi_prior(.|s, sg_i) || pi(.|s, g)), averaged over subgoal samples and the batch (Eq. 9).
 
-        The prior is evaluated for all B * n * k (state, subgoal) pairs in one pass, without gradient.
+        The prior is evaluated for all B * n * k (state, subgoal) pairs in one pass, without gradient,
+        on the tasks (z_s, goal_of_state(sg_i)).
 
-        :param subgoals: (B, n, k, state_dim) subgoal states
+        :param task: representations (z_s, z_g) of the batch
+        :param subgoals: (B, n, k, state_dim) subgoals
         :param mean_pi: pre-tanh mean of pi(.|s, g), (B, action_dim), with gradient
         :param log_std_pi: its log-std, (B, action_dim), with gradient
         :return: scalar KL
         """
-        batch, n, k, _ = subgoals.shape
+        batch, n, k, state_dim = subgoals.shape
         repeat = n * k
-        state = {key: obs[key].float().repeat_interleave(repeat, dim=0) for key in ("observation", "achieved_goal")}
-        subgoal_goal = self.policy.split_state(subgoals.reshape(batch * repeat, -1))["achieved_goal"]
+        prior_tasks = TaskRepresentation(
+            task.state.repeat_interleave(repeat, dim=0), self.policy.goal_of_state(subgoals.reshape(batch * repeat, state_dim))
+        )
         prior_actor = self.actor_target if self.prior == "target" else self.actor
         with th.no_grad():
-            mean_prior, log_std_prior, _ = prior_actor.get_action_dist_params(
-                VESACPolicy.goal_conditioned_obs(state, subgoal_goal)
-            )
+            mean_prior, log_std_prior, _ = prior_actor.get_action_dist_params(prior_tasks)
         kl = gaussian_kl(
             mean_prior.view(batch, repeat, -1),
             log_std_prior.view(batch, repeat, -1),
