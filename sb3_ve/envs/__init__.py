@@ -15,10 +15,17 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
 * :mod:`sb3_ve.envs.mazes`: :class:`PointMazeVEEnv`, :class:`AntMazeVEEnv` (gymnasium-robotics
   subclasses) and :class:`MazeOracle` / :func:`make_maze_oracle`;
 * :mod:`sb3_ve.envs.reacher`: :class:`Reacher7DoFEnv` on gymnasium's Pusher arm;
+* :mod:`sb3_ve.envs.pixel_push`: :class:`FetchPixelPushEnv`, image-based pushing (the paper's Sawyer
+  push task) on gymnasium-robotics' Fetch arm. Imported first: on Linux it sets ``MUJOCO_GL=egl``
+  (headless offscreen rendering) unless already set, which only works before mujoco is imported;
 * :mod:`sb3_ve.envs.wrappers`: :class:`MinusOneRewardWrapper` (1/0 sparse rewards to -1/0) and
   :class:`GoalMethodsWrapper` (``compute_reward`` on the outermost wrapper).
 """
 
+# first: it sets MUJOCO_GL=egl on Linux (unless set) before anything imports mujoco, which reads it once
+from sb3_ve.envs.pixel_push import FetchPixelPushEnv
+
+# isort: split
 from sb3_ve.envs.maze_grid import MAZE_MAPS, TASKS, U_MAZE_SIDES, MazeGrid
 from sb3_ve.envs.mazes import (
     ANT_NOMINAL_OBSERVATION,
@@ -49,6 +56,7 @@ __all__ = [
     "TASKS",
     "U_MAZE_SIDES",
     "AntMazeVEEnv",
+    "FetchPixelPushEnv",
     "GoalMethodsWrapper",
     "MazeGrid",
     "MazeOracle",

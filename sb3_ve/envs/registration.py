@@ -25,6 +25,11 @@ steps a waypoint controller along the shortest path needs for the hardest task.
 ``sb3_ve/Reacher7DoF-v0``: :class:`~sb3_ve.envs.reacher.Reacher7DoFEnv`, 100 steps (paper App. F.1),
 -1/0 rewards natively; :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper` outermost exposes its
 ``compute_reward``.
+
+``sb3_ve/PixelPush-v0``: :class:`~sb3_ve.envs.pixel_push.FetchPixelPushEnv`, image-based pushing (the
+paper's Sawyer push task, §5.1) on gymnasium-robotics' Fetch arm, 50 steps, -1/0 rewards natively
+(``compute_reward`` on the paired goal states), :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper`
+outermost; e.g. ``gym.make("sb3_ve/PixelPush-v0", image_size=48)``.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ ANT_MAZE_EPISODE_STEPS = 600
 #: point-mass episode lengths: 50 steps per cell of the hardest task's shortest path (6, 16, 14, 14 cells)
 POINT_MAZE_EPISODE_STEPS = {"U": 300, "S": 800, "W": 700, "Pi": 700}
 REACHER_EPISODE_STEPS = 100
+PIXEL_PUSH_EPISODE_STEPS = 50
 
 _ENTRY_POINTS = {"PointMaze": "sb3_ve.envs.mazes:PointMazeVEEnv", "AntMaze": "sb3_ve.envs.mazes:AntMazeVEEnv"}
 _TASK_SUFFIXES = {"uniform": "", "hardest": "-Hardest", "same_side": "-Constrained", "cross_side": "-CrossSide"}
@@ -114,5 +120,11 @@ def register_envs() -> None:
         "sb3_ve/Reacher7DoF-v0",
         entry_point="sb3_ve.envs.reacher:Reacher7DoFEnv",
         max_episode_steps=REACHER_EPISODE_STEPS,
+        additional_wrappers=(_GOAL_METHODS,),
+    )
+    _register(
+        "sb3_ve/PixelPush-v0",
+        entry_point="sb3_ve.envs.pixel_push:FetchPixelPushEnv",
+        max_episode_steps=PIXEL_PUSH_EPISODE_STEPS,
         additional_wrappers=(_GOAL_METHODS,),
     )
