@@ -25,7 +25,7 @@ networks), because VESAC trains at ~49 env steps/s there against ~22 at batch 25
 and ~60; measured on the 2-core VM, one torch thread each):
 
 * ``pointmaze``: point mass on U, S, W, Pi (xy goals), ``sac_her`` and ``ve`` x 3 seeds, 10k steps on U
-  and 20k on S, W, Pi; 50 random-task and 10 hardest-task episodes every 5k steps (10k on S, W, Pi).
+  and 15k on S, W, Pi; 50 random-task and 10 hardest-task episodes every 5k steps.
 * ``stitch-u``: constrained point-mass U-maze (same-side training tasks, paper Fig. 8), all 4 methods
   x 3 seeds, 15k steps; cross-side and hardest-task success, 100 random, 10 hardest and 100
   cross-side episodes every 5k steps.
@@ -184,13 +184,12 @@ SUITES: dict[str, Suite] = {
             (0, 1, 2),
             {
                 "sb3_ve/PointMaze-U-v0": 10_000,
-                "sb3_ve/PointMaze-S-v0": 20_000,
-                "sb3_ve/PointMaze-W-v0": 20_000,
-                "sb3_ve/PointMaze-Pi-v0": 20_000,
+                "sb3_ve/PointMaze-S-v0": 15_000,
+                "sb3_ve/PointMaze-W-v0": 15_000,
+                "sb3_ve/PointMaze-Pi-v0": 15_000,
             },
             ("success_random", "success_hardest"),
             eval_freq=5_000,
-            eval_freqs={"sb3_ve/PointMaze-S-v0": 10_000, "sb3_ve/PointMaze-W-v0": 10_000, "sb3_ve/PointMaze-Pi-v0": 10_000},
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
         ),

@@ -13,6 +13,7 @@ pytest.importorskip("rl_zoo3")
 from sb3_ve.benchmark import (
     METHODS,
     SUITES,
+    Suite,
     aggregate,
     bootstrap_ci,
     build_matrix,
@@ -48,7 +49,21 @@ def test_suites_build_their_matrices():
     assert specs["ve"].hyperparams["subgoal_net_arch"] == [128, 128] and "subgoal_net_arch" not in specs["sac_her"].hyperparams
     pointmaze = {(spec.env, spec.method): spec for spec in build_matrix(get_suite("pointmaze"), seeds=[0])}
     assert pointmaze["sb3_ve/PointMaze-U-v0", "ve"].eval_freq == 5_000
-    assert pointmaze["sb3_ve/PointMaze-S-v0", "ve"].eval_freq == 10_000
+    assert pointmaze["sb3_ve/PointMaze-S-v0", "ve"].timesteps == 15_000
+    antmaze_suite = get_suite("antmaze-u")
+    assert build_matrix(antmaze_suite, seeds=[0])[0].eval_freq == 25_000
+    u_maze = "sb3_ve/PointMaze-U-v0"
+    custom = Suite(
+        "custom",
+        "per-env eval frequency",
+        (u_maze,),
+        ("ve",),
+        (0,),
+        {u_maze: 100},
+        ("success_random",),
+        eval_freqs={u_maze: 50},
+    )
+    assert build_matrix(custom)[0].eval_freq == 50
     antmaze = build_matrix(get_suite("antmaze-u"), seeds=[0])
     assert all(
         spec.hyperparams["replay_buffer_kwargs"].get("task_feature_indices") == [0, 1]
