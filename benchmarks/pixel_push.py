@@ -163,8 +163,9 @@ def plot(args: argparse.Namespace) -> None:
             mean, std = curves.mean(axis=0), curves.std(axis=0)
             (line,) = ax.plot(steps, mean, label=f"{method} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")
             ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
-    random_hand = np.mean([r["random_policy"]["hand_distance"] for r in results])
-    axes[2].axhline(random_hand, color="gray", linestyle=":", label="random policy")
+    for ax, key in zip(axes, ("hand_success", "is_success", "hand_distance"), strict=True):
+        random_value = np.mean([r["random_policy"][key] for r in results])
+        ax.axhline(random_value, color="gray", linestyle=":", label="random policy")
     axes[2].axhline(0.05, color="black", linestyle="--", linewidth=0.8, label="5 cm threshold")
     titles = ("hand within 5 cm (reaching)", "hand and puck within 5 cm (full task)", "final hand distance [m]")
     for ax, title in zip(axes, titles, strict=True):
