@@ -37,6 +37,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_ve.buffers import GOAL_STATE_KEYS
 from sb3_ve.envs.mazes import MazeOracle
 from sb3_ve.envs.registration import maze_env_id
 from sb3_ve.evaluation import goal_success_rate
@@ -100,7 +101,10 @@ class EpisodeRecorder(gym.Wrapper):
 
     def _distance(self, obs: dict[str, np.ndarray]) -> float:
         dims = slice(None) if self.distance_dims is None else slice(0, self.distance_dims)
-        return float(np.linalg.norm(np.asarray(obs["achieved_goal"])[dims] - np.asarray(obs["desired_goal"])[dims]))
+        # image goals: the distance between the paired goal states, not between pixels
+        achieved_key, desired_key = GOAL_STATE_KEYS if GOAL_STATE_KEYS[0] in obs else ("achieved_goal", "desired_goal")
+        achieved = np.asarray(obs[achieved_key], dtype=np.float64)[dims]
+        return float(np.linalg.norm(achieved - np.asarray(obs[desired_key], dtype=np.float64)[dims]))
 
     def _record(self, obs: dict[str, np.ndarray]) -> None:
         self._last_distance = self._distance(obs)

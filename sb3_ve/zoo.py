@@ -6,9 +6,9 @@ RL Zoo 2.9 has no plugin entry points, so :func:`register_zoo` inserts:
 
 * ``"vesac": VESAC`` into ``rl_zoo3.utils.ALGOS`` (the dict that ``rl_zoo3.train``, ``rl_zoo3.enjoy`` and
   the experiment manager share);
-* ``VirtualExperienceReplayBuffer`` (and ``VESAC``) into the namespace of ``rl_zoo3.exp_manager``, in
-  which RL Zoo evaluates the ``replay_buffer_class`` string of a hyperparameter file, exactly as RL Zoo's
-  own files name ``replay_buffer_class: HerReplayBuffer``.
+* ``VirtualExperienceReplayBuffer`` (and ``VESAC``, the goal-conditioned extractors) into the namespace of
+  ``rl_zoo3.exp_manager``, in which RL Zoo evaluates the ``replay_buffer_class`` and ``policy_kwargs``
+  strings of a hyperparameter file, exactly as RL Zoo's own files name ``replay_buffer_class: HerReplayBuffer``.
 
 :class:`VEExperimentManager` (used by ``python -m sb3_ve.train``) adds to RL Zoo's manager:
 
@@ -46,14 +46,17 @@ from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from sb3_ve.buffers import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
 from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES, GoalEvalCallback
 from sb3_ve.vesac import VESAC
+from sb3_ve.vesac.extractors import ImageGoalExtractor, VectorGoalExtractor
 
 #: algorithms sb3-ve adds to RL Zoo
 ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {"vesac": VESAC}
-#: names a hyperparameter file may use in ``replay_buffer_class`` (evaluated in ``rl_zoo3.exp_manager``)
+#: names a hyperparameter file may use in ``replay_buffer_class`` and ``policy_kwargs`` (evaluated in ``rl_zoo3.exp_manager``)
 YAML_NAMES: dict[str, Any] = {
     "VirtualExperienceReplayBuffer": VirtualExperienceReplayBuffer,
     "HerReplayBuffer": HerReplayBuffer,
     "VESAC": VESAC,
+    "ImageGoalExtractor": ImageGoalExtractor,
+    "VectorGoalExtractor": VectorGoalExtractor,
 }
 #: folder of the shipped RL Zoo hyperparameter files (``vesac.yml``, ``sac.yml``)
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"

@@ -86,8 +86,11 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 # ---------------------------------------------------------------------------------------------- hyperparameter files
+PIXEL_ID = "sb3_ve/PixelPush-v0"
+
+
 def _expected_env_ids() -> set[str]:
-    ids = {"sb3_ve/Reacher7DoF-v0", "FetchReach-v4"}
+    ids = {"sb3_ve/Reacher7DoF-v0", "FetchReach-v4", PIXEL_ID}
     for agent in ("PointMaze", "AntMaze"):
         for goal in ("", "-FullState"):
             ids |= {f"sb3_ve/{agent}-{maze}{goal}-v0" for maze in ("U", "S", "W", "Pi")}
@@ -108,6 +111,12 @@ def test_hyperparameter_files(algo, algo_class, buffer_class):
     for env_id, entry in entries.items():
         assert env_id in gym.registry, env_id
         assert set(entry) - ZOO_KEYS <= constructor, (env_id, set(entry) - ZOO_KEYS - constructor)
+        if env_id == PIXEL_ID:
+            # image goals need the VE buffer's paired goal states, also for the SAC + HER baseline
+            assert entry["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
+            assert entry["replay_buffer_kwargs"]["virtual_fraction"] == (0.4 if algo == "vesac" else 0.0)
+            assert (entry["learning_rate"], entry["gamma"], entry["tau"]) == (1e-3, 0.99, 0.005)
+            continue
         assert set(entry["replay_buffer_kwargs"]) <= buffer_args
         assert entry["replay_buffer_class"] == buffer_class.__name__
         assert (entry["learning_rate"], entry["gamma"], entry["tau"], entry["buffer_size"]) == (1e-3, 0.99, 0.005, 1_000_000)
@@ -120,6 +129,25 @@ def test_hyperparameter_files(algo, algo_class, buffer_class):
     for line in path.read_text().splitlines():
         if line.strip().startswith("batch_size:"):
             assert "CPU" in line, line
+
+
+def test_pixel_entries_build_and_train():
+    """The PixelPush entries resolve in RL Zoo's namespace (the extractor string of sac.yml) and train a few steps."""
+    register_zoo()
+    for algo, algo_class in (("vesac", VESAC), ("sac", SAC)):
+        entry = dict(yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())[PIXEL_ID])
+        policy_kwargs = entry["policy_kwargs"]
+        if isinstance(policy_kwargs, str):
+            policy_kwargs = eval(policy_kwargs, vars(rl_zoo3.exp_manager))  # as RL Zoo's ExperimentManager does
+        kwargs = {key: value for key, value in entry.items() if key not in ZOO_KEYS | {"policy_kwargs"}}
+        kwargs.update(buffer_size=500, learning_starts=110, batch_size=8, replay_buffer_class=VirtualExperienceReplayBuffer)
+        if algo == "vesac":
+            kwargs["replay_buffer_kwargs"] = dict(kwargs["replay_buffer_kwargs"], density_batch_size=16)
+        env = gym.make(PIXEL_ID, **entry["env_kwargs"])
+        model = algo_class(entry["policy"], env, policy_kwargs=policy_kwargs, seed=0, **kwargs)
+        model.learn(130)
+        assert type(model.policy.actor.features_extractor).__name__ == "ImageGoalExtractor"
+        env.close()
 
 
 def test_register_zoo_resolves_buffer_names():

@@ -86,3 +86,25 @@ sb3_ve/Reacher7DoF-v0: &arm
 FetchReach-v4:
   <<: *arm
   n_timesteps: !!float 2e4            # not in the paper; FetchReach is solved within ~10k steps by SAC+HER
+
+# ---------------------------------------------------------------- pixels (paper §5.1, App. G: Sawyer push)
+# SB3's HerReplayBuffer cannot relabel image goals (rewards need the paired goal states), so the SAC
+# baseline uses the VE buffer with virtual_fraction=0, i.e. HER's 80 % future goals, and the same
+# image encoder as VESAC (ImageGoalExtractor, which never reads the goal states; SB3's default
+# CombinedExtractor would read them).
+sb3_ve/PixelPush-v0:
+  n_timesteps: !!float 2e4            # CPU budget (paper: GPU, ~1e6 steps)
+  policy: MultiInputPolicy
+  env_kwargs:
+    image_size: 32                    # CPU: paper 84 (the env's default)
+  learning_rate: !!float 1e-3
+  buffer_size: 20000                  # every image of every transition is stored: ~6 * 3 * 32^2 bytes each
+  batch_size: 64                      # CPU
+  learning_starts: 500                # 10 episodes of 50 steps
+  gamma: 0.99
+  tau: 0.005
+  replay_buffer_class: VirtualExperienceReplayBuffer
+  replay_buffer_kwargs:
+    virtual_fraction: 0.0             # HER only
+  policy_kwargs: "dict(net_arch=[128, 128], features_extractor_class=ImageGoalExtractor)"   # SB3: one encoder each for actor and critic
+  monitor_kwargs: "dict(info_keywords=('is_success',))"

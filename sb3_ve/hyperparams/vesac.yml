@@ -96,3 +96,26 @@ sb3_ve/Reacher7DoF-v0: &arm
 FetchReach-v4:
   <<: *arm
   n_timesteps: !!float 2e4            # not in the paper; FetchReach is solved within ~10k steps by SAC+HER
+
+# ---------------------------------------------------------------- pixels (paper §5.1, App. G: Sawyer push)
+sb3_ve/PixelPush-v0:
+  n_timesteps: !!float 2e4            # CPU budget (paper: GPU, ~1e6 steps)
+  policy: MultiInputPolicy            # ImageGoalExtractor (32-d latent, critic-trained) is chosen for image goals
+  env_kwargs:
+    image_size: 32                    # CPU: paper 84 (the env's default)
+  learning_rate: !!float 1e-3
+  buffer_size: 20000                  # every image of every transition is stored: ~6 * 3 * 32^2 bytes each
+  batch_size: 64                      # CPU
+  learning_starts: 500                # 10 episodes of 50 steps
+  gamma: 0.99
+  tau: 0.005
+  subgoal_learning_rate: !!float 1e-4
+  imitation_coef: 0.1
+  n_subgoal_samples: 4                # CPU: App. G 10
+  replay_buffer_class: VirtualExperienceReplayBuffer
+  replay_buffer_kwargs:
+    virtual_fraction: 0.4             # relabels goal images and paired goal states together
+  policy_kwargs:
+    net_arch: [128, 128]              # CPU: paper [256, 256]
+  subgoal_net_arch: [128, 128]        # CPU: paper [256, 256]
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
