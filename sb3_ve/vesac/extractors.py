@@ -162,7 +162,8 @@ class ImageGoalExtractor(GoalConditionedExtractor):
         if random_shift < 0:
             raise ValueError(f"random_shift must be >= 0 pixels, got {random_shift}.")
         super().__init__(observation_space, latent_dim, latent_dim, 2 * latent_dim)
-        n_input_channels = image_space.shape[0]
+        image_shape = tuple(image_space.shape or ())
+        n_input_channels = image_shape[0]
         layers: list[nn.Module] = []
         for out_channels, stride in zip(channels, strides, strict=True):
             layers += [nn.Conv2d(n_input_channels, out_channels, kernel_size=3, stride=stride), nn.ReLU()]
@@ -170,10 +171,10 @@ class ImageGoalExtractor(GoalConditionedExtractor):
         self.cnn = nn.Sequential(*layers, nn.Flatten())
         try:
             with th.no_grad():
-                n_flatten = self.cnn(th.zeros(1, *image_space.shape)).shape[1]
+                n_flatten = self.cnn(th.zeros(1, *image_shape)).shape[1]
         except RuntimeError as error:
             raise ValueError(
-                f"Images of shape {image_space.shape} are too small for the convolutions channels={channels}, "
+                f"Images of shape {image_shape} are too small for the convolutions channels={channels}, "
                 f"strides={strides} ({error}). Use fewer layers or stride 1 (features_extractor_kwargs), or larger images."
             ) from error
         self.head = nn.Sequential(nn.Linear(n_flatten, latent_dim), nn.LayerNorm(latent_dim), nn.Tanh())

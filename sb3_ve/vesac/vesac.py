@@ -300,7 +300,8 @@ class VESAC(SAC):
 
     def _check_reward_convention(self, env: VecEnv) -> None:
         """Check r = -1 per step until the goal, 0 at the goal (§3.1), on which ``|V|`` as a distance rests."""
-        goal_space = self.observation_space.spaces[reward_goal_keys(self.observation_space)[1]]  # type: ignore[arg-type]
+        assert isinstance(self.observation_space, spaces.Dict)
+        goal_space = self.observation_space.spaces[reward_goal_keys(self.observation_space)[1]]
         assert isinstance(goal_space, spaces.Box)
         goals = np.stack([goal_space.sample() for _ in range(8)])
         others = np.stack([goal_space.sample() for _ in range(8)])
@@ -346,7 +347,7 @@ class VESAC(SAC):
                 task = self.policy.represent(obs)
 
             # pi(.|s, g): one actor pass gives the action for SAC's loss and the Gaussian for the KL
-            mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(task)
+            mean_pi, log_std_pi, _ = self.actor.get_action_dist_params(task)  # type: ignore[arg-type]
             actions_pi, log_prob = self.actor.action_dist.log_prob_from_params(mean_pi, log_std_pi)  # type: ignore[call-arg]
             log_prob = log_prob.reshape(-1, 1)
 
@@ -525,7 +526,7 @@ class VESAC(SAC):
         )
         prior_actor = self.actor_target if self.prior == "target" else self.actor
         with th.no_grad():
-            mean_prior, log_std_prior, _ = prior_actor.get_action_dist_params(prior_tasks)
+            mean_prior, log_std_prior, _ = prior_actor.get_action_dist_params(prior_tasks)  # type: ignore[arg-type]
         kl = gaussian_kl(
             mean_prior.view(batch, repeat, -1),
             log_std_prior.view(batch, repeat, -1),
