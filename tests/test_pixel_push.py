@@ -267,3 +267,42 @@ def test_closes_cleanly_without_errors_at_exit():
     assert result.stdout.strip().endswith("done")
     for word in ("EGLError", "Traceback", "Exception ignored"):  # (GLFW's "no DISPLAY" warnings are mujoco's)
         assert word not in result.stderr, result.stderr
+
+
+def test_vesac_trains_on_pixels_with_rewards_from_the_paired_states():
+    """VESAC trains a few hundred steps on 32-pixel PixelPush; every relabeled reward equals compute_reward on the states."""
+    from sb3_ve import VESAC
+    from sb3_ve.vesac.extractors import ImageGoalExtractor
+
+    train_env = gym.make(PUSH_ID, image_size=32)
+    model = VESAC(
+        "MultiInputPolicy",
+        train_env,
+        batch_size=16,
+        learning_starts=110,
+        buffer_size=1_000,
+        n_subgoal_samples=2,
+        seed=0,
+        policy_kwargs=dict(net_arch=[32, 32], subgoal_net_arch=[32, 32]),
+        replay_buffer_kwargs=dict(n_candidates=8, density_batch_size=32, density_warmup_updates=2, density_train_freq=1),
+    )
+    model.learn(300)
+    assert isinstance(model.policy.task_extractor, ImageGoalExtractor)
+    assert model._n_updates > 0
+    data = model.replay_buffer.sample(128)
+    obs, next_obs = data.observations, data.next_observations
+    assert obs["observation"].shape == (128, 3, 32, 32)  # channel-first after SB3's VecTransposeImage
+    expected = train_env.unwrapped.compute_reward(
+        next_obs["achieved_goal_state"].numpy(), obs["desired_goal_state"].numpy(), [{}] * 128
+    )
+    np.testing.assert_array_equal(data.rewards.numpy()[:, 0], expected)
+    # a relabeled row's goal image is the achieved image of the step whose achieved state is its goal state
+    buffer = model.replay_buffer
+    stored_states = buffer.next_observations["achieved_goal_state"][: buffer.pos, 0]
+    stored_images = buffer.next_observations["achieved_goal"][: buffer.pos, 0]
+    states, images = obs["desired_goal_state"].numpy(), obs["desired_goal"].numpy()
+    for row in range(128 - int(buffer.her_ratio * 128), 128):  # rows after the real ones are relabeled
+        match = np.flatnonzero((stored_states == states[row]).all(axis=1))
+        assert len(match) > 0
+        np.testing.assert_array_equal(images[row], stored_images[match[0]])
+    train_env.close()
