@@ -241,6 +241,10 @@ def _documented_params(doc: str) -> set[str]:
 
 def _signature_params(obj: Any) -> list[str]:
     target = obj.__init__ if inspect.isclass(obj) else obj
+    if inspect.isclass(obj) and obj.__init__ is object.__init__:
+        # no __init__ of its own (a NamedTuple such as TaskRepresentation): the fields of __new__,
+        # not object.__init__'s (*args, **kwargs)
+        target = obj
     try:
         signature = inspect.signature(target)
     except (TypeError, ValueError):

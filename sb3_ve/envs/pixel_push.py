@@ -17,7 +17,7 @@ Differences from the paper's Sawyer task:
   controller on z holds the gripper at the puck's centre height (multiworld's Sawyer push also
   keeps the hand at a fixed height, by its own position controller);
 * **camera**: a fixed, orthographic, straight top-down camera added above the workspace (robot at
-  the top of the image) instead of the Sawyer task's oblique camera;
+  the top of the image), placed to cover this workspace (App. F.2 also uses a top-down view);
 * **puck**: Fetch's 5 cm block is replaced by a cylinder of radius 4 cm (the paper's puck radius)
   and 5 cm height, the block's height, so that the fingertips, held at the puck's centre height,
   clear the table by about 6 mm.

@@ -217,6 +217,11 @@ class ImageGoalExtractor(GoalConditionedExtractor):
 
 
 def default_extractor_class(observation_space: spaces.Dict) -> type[GoalConditionedExtractor]:
-    """:class:`ImageGoalExtractor` when the goals are images, else :class:`VectorGoalExtractor`."""
+    """
+    The extractor VESAC uses by default for an observation space.
+
+    :param observation_space: goal-conditioned Dict observation space
+    :return: :class:`ImageGoalExtractor` when the goals are images (3-D), else :class:`VectorGoalExtractor`
+    """
     goal_space = observation_space.spaces["desired_goal"]
     return ImageGoalExtractor if len(goal_space.shape or ()) == 3 else VectorGoalExtractor

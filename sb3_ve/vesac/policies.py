@@ -34,6 +34,8 @@ def check_vector_goal_space(observation_space: spaces.Space) -> spaces.Dict:
     Check that an observation space is goal-conditioned: ``observation``, ``achieved_goal`` and
     ``desired_goal``, either all 1-D vectors or images with paired goal states.
 
+    :param observation_space: the space to check
+    :return: the space, typed as a Dict
     :raises TypeError: if it is not such a Dict space
     """
     keys = ("observation", "achieved_goal", "desired_goal")

@@ -110,7 +110,8 @@ class VESAC(SAC):
         (random buffer states) or "oracle" (``subgoal_oracle``)
     :param subgoal_oracle: callable ``(observations: dict[str, np.ndarray], desired_goal:
         np.ndarray) -> np.ndarray`` returning one subgoal state ``[observation, achieved_goal]``
-        per row (batch, state_dim) or k of them (batch, k, state_dim); needed for "oracle"
+        per row (batch, state_dim) or k of them (batch, k, state_dim); needed for "oracle", which
+        vector envs only support (with image goals subgoals are encoder latents)
     :param value_bounds: (v_min, v_max) clamp of V(s, g) = min_i Q_i(s, tanh(mu(s, g)), g) when
         used as a distance ``v_max - V``. None checks that the env follows the -1/0 reward
         convention and uses (-1 / (1 - gamma), 0), so that the distance is ``|V|``. For another sparse
