@@ -8,6 +8,7 @@ Usage::
     python -m sb3_ve.benchmark --suite antmaze-u --timesteps 50000 --methods ve sac_her
     python -m sb3_ve.benchmark --suite pointmaze --backend ray --ray-address auto   # on a Ray cluster
     python -m sb3_ve.benchmark --table                            # Markdown table of every aggregate.json
+    python -m sb3_ve.benchmark --table --update-readme README.md  # ... also written into the README's results section
     python -m sb3_ve.benchmark --list                             # suites and methods
 
 Each run is a separate process (``python -m sb3_ve.train``, one torch thread) with RL Zoo's loop, the
@@ -835,6 +836,34 @@ def format_table(aggregates: Sequence[Mapping[str, Any]], digits: int = 2) -> st
     return "\n".join(lines)
 
 
+#: markers of the generated results section of a Markdown file (``--update-readme``)
+RESULTS_BEGIN, RESULTS_END = "<!-- benchmark-results:begin -->", "<!-- benchmark-results:end -->"
+
+
+def update_marked_section(path: str | Path, text: str) -> None:
+    """
+    Replace the text between :data:`RESULTS_BEGIN` and :data:`RESULTS_END` in a Markdown file.
+
+    :param path: the file (e.g. ``README.md``)
+    :param text: the new content of the section
+    :raises ValueError: if the file does not hold both markers, in this order, once
+    """
+    path = Path(path)
+    content = path.read_text()
+    if (
+        content.count(RESULTS_BEGIN) != 1
+        or content.count(RESULTS_END) != 1
+        or content.index(RESULTS_BEGIN) > content.index(RESULTS_END)
+    ):
+        raise ValueError(
+            f"{path} must contain the lines {RESULTS_BEGIN!r} and {RESULTS_END!r} once each, in this order: the "
+            "generated table replaces what is between them."
+        )
+    head, rest = content.split(RESULTS_BEGIN)
+    _, tail = rest.split(RESULTS_END)
+    path.write_text(f"{head}{RESULTS_BEGIN}\n{text.strip()}\n{RESULTS_END}{tail}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Command-line parser of ``python -m sb3_ve.benchmark``."""
     parser = argparse.ArgumentParser(
@@ -859,6 +888,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     parser.add_argument("--no-plots", action="store_true", help="do not write the plots")
     parser.add_argument("--table-out", default=None, help="also write the --table output to this file")
+    parser.add_argument(
+        "--update-readme",
+        default=None,
+        metavar="FILE",
+        help=f"also replace the section between {RESULTS_BEGIN} and {RESULTS_END} of FILE with the --table output",
+    )
     return parser
 
 
@@ -888,6 +923,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(text)
         if args.table_out:
             Path(args.table_out).write_text(text)
+        if args.update_readme:
+            update_marked_section(args.update_readme, text)
         return
     try:
         run_suite(

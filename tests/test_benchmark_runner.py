@@ -12,6 +12,8 @@ pytest.importorskip("rl_zoo3")
 
 from sb3_ve.benchmark import (
     METHODS,
+    RESULTS_BEGIN,
+    RESULTS_END,
     SUITES,
     Suite,
     aggregate,
@@ -166,6 +168,18 @@ def test_smoke_suite_runs_and_resumes(tmp_path, capsys):
     main(["--table", "--out", str(tmp_path)])
     table = capsys.readouterr().out
     assert "### smoke" in table and "| PointMaze-U-v0 | success_random |" in table
+    # every invocation that filled the suite is kept, with the runs it launched
+    invocations = json.loads((suite_dir / "meta.json").read_text())["invocations"]
+    assert [len(entry["launched"]) for entry in invocations] == [2, 2, 0]
+    # the README's generated section is replaced between its markers, the rest kept
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\n{RESULTS_BEGIN}\nold table\n{RESULTS_END}\n\nafter\n")
+    main(["--table", "--out", str(tmp_path), "--update-readme", str(readme)])
+    text = readme.read_text()
+    assert "old table" not in text and "### smoke" in text and text.startswith("# title") and text.endswith("after\n")
+    readme.write_text("no markers\n")
+    with pytest.raises(ValueError, match="benchmark-results:begin"):
+        main(["--table", "--out", str(tmp_path), "--update-readme", str(readme)])
 
 
 def test_methods_list():
