@@ -248,3 +248,29 @@ def test_vector_extractor_matches_combined_extractor_layout():
     assert isinstance(task, TaskRepresentation)
     th.testing.assert_close(extractor(obs), th.cat([obs["achieved_goal"], obs["desired_goal"], obs["observation"]], dim=1))
     th.testing.assert_close(extractor.goal_of_state(task.state), obs["achieved_goal"])
+
+
+def test_models_with_combined_extractor_load_as_vector_goal_extractor(tmp_path):
+    """A VESAC checkpoint saved with SB3's CombinedExtractor (before the goal-conditioned extractors) still loads."""
+    import gymnasium_robotics
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    from sb3_ve.envs import MinusOneRewardWrapper
+
+    gym.register_envs(gymnasium_robotics)
+    env = MinusOneRewardWrapper(gym.make("PointMaze_UMaze-v3", max_episode_steps=30))
+    with pytest.warns(UserWarning, match="VectorGoalExtractor"):
+        model = VESAC(
+            "MultiInputPolicy",
+            env,
+            learning_starts=64,
+            batch_size=16,
+            policy_kwargs=dict(features_extractor_class=CombinedExtractor),
+        )
+    assert isinstance(model.policy.task_extractor, VectorGoalExtractor)
+    model.learn(80)
+    model.save(tmp_path / "old")
+    with pytest.warns(UserWarning, match="VectorGoalExtractor"):
+        loaded = VESAC.load(tmp_path / "old", env=env)
+    obs = model.replay_buffer.sample(4).observations
+    th.testing.assert_close(loaded.actor(obs, deterministic=True), model.actor(obs, deterministic=True))

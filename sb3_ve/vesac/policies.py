@@ -11,19 +11,20 @@ which is how VESAC evaluates V(s, sg), V(sg, g) and pi_prior(. | s, sg) with one
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.preprocessing import preprocess_obs
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from sb3_ve.buffers import check_goal_observation_space
-from sb3_ve.vesac.extractors import GoalConditionedExtractor, TaskRepresentation, default_extractor_class
+from sb3_ve.vesac.extractors import GoalConditionedExtractor, TaskRepresentation, VectorGoalExtractor, default_extractor_class
 
 # log-std bounds of the subgoal Gaussian (those of the authors' Laplace scale)
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
@@ -201,6 +202,16 @@ class VESACPolicy(SACPolicy):
             raise ValueError("VESAC's KL term (Eq. 9) needs diagonal Gaussian actors: gSDE (use_sde=True) is not supported.")
         if features_extractor_class is None:
             features_extractor_class = default_extractor_class(observation_space)
+        elif (
+            features_extractor_class is CombinedExtractor and default_extractor_class(observation_space) is VectorGoalExtractor
+        ):
+            # Models saved before the goal-conditioned extractors used SB3's CombinedExtractor, whose features
+            # on the three goal keys are VectorGoalExtractor's (neither has parameters): load them as such.
+            warnings.warn(
+                "VESAC replaces CombinedExtractor by VectorGoalExtractor (same features on observation, achieved_goal "
+                "and desired_goal; its goal part can be swapped for subgoals)."
+            )
+            features_extractor_class = VectorGoalExtractor
         if not (isinstance(features_extractor_class, type) and issubclass(features_extractor_class, GoalConditionedExtractor)):
             raise TypeError(
                 f"VESAC needs a goal-conditioned features extractor (a subclass of sb3_ve.vesac.extractors."
