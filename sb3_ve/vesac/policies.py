@@ -233,7 +233,8 @@ class VESACPolicy(SACPolicy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         # An extractor with parameters (an encoder) is shared: subgoals are representations of *one* space.
-        has_parameters = any(True for _ in self.make_features_extractor().parameters())
+        with th.random.fork_rng(devices=[]):  # a throwaway instance: leave the seeded RNG stream as it was
+            has_parameters = any(True for _ in self.make_features_extractor().parameters())
         if has_parameters and self._share_request is False:
             raise ValueError(
                 f"{self.features_extractor_class.__name__} has parameters: VESAC shares it between actor and critics "
