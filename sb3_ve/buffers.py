@@ -398,9 +398,6 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             raise ValueError(f"Strategy {self.goal_selection_strategy} for sampling goals not supported!")
         return (in_episode + batch_ep_start) % self.buffer_size, env_indices
 
-    def _sample_goals(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> np.ndarray:
-        return self.next_observations["achieved_goal"][self._goal_indices(batch_indices, env_indices)]
-
     def _valid_indices(self) -> np.ndarray:
         is_valid = self.ep_length > 0
         if not np.any(is_valid):

@@ -37,7 +37,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_ve.buffers import GOAL_STATE_KEYS
+from sb3_ve.buffers import reward_goal_keys
 from sb3_ve.envs.mazes import MazeOracle
 from sb3_ve.envs.registration import maze_env_id
 from sb3_ve.evaluation import goal_success_rate
@@ -94,6 +94,8 @@ class EpisodeRecorder(gym.Wrapper):
     def __init__(self, env: gym.Env, distance_dims: int | None = None, record_observations: bool = False):
         super().__init__(env)
         self.distance_dims = distance_dims
+        # image goals: the distance between the paired goal states, not between pixels
+        self._goal_keys = reward_goal_keys(env.observation_space)  # type: ignore[arg-type]
         self.record_observations = record_observations
         self.final_distances: list[float] = []
         self.observations: list[dict[str, np.ndarray]] = []
@@ -101,8 +103,7 @@ class EpisodeRecorder(gym.Wrapper):
 
     def _distance(self, obs: dict[str, np.ndarray]) -> float:
         dims = slice(None) if self.distance_dims is None else slice(0, self.distance_dims)
-        # image goals: the distance between the paired goal states, not between pixels
-        achieved_key, desired_key = GOAL_STATE_KEYS if GOAL_STATE_KEYS[0] in obs else ("achieved_goal", "desired_goal")
+        achieved_key, desired_key = self._goal_keys
         achieved = np.asarray(obs[achieved_key], dtype=np.float64)[dims]
         return float(np.linalg.norm(achieved - np.asarray(obs[desired_key], dtype=np.float64)[dims]))
 
