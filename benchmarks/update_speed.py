@@ -27,7 +27,6 @@ import functools
 import json
 import platform
 import shlex
-import subprocess
 import sys
 import time
 from collections import defaultdict
@@ -42,6 +41,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VESAC
+from sb3_ve.benchmark.runner import git_info
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)
@@ -88,15 +88,6 @@ def time_block(model, batch_size: int, steps: int) -> float:
     for _ in range(steps):
         model.train(gradient_steps=1, batch_size=batch_size)
     return 1000 * (time.perf_counter() - start) / steps
-
-
-def git_commit() -> str | None:
-    try:
-        root = Path(__file__).resolve().parents[1]
-        process = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
-        return process.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def build_vesac(config: dict[str, Any], batch_size: int, fill: int, net_arch: list[int], device: str) -> VESAC:
@@ -193,9 +184,11 @@ def main() -> None:
                 flush=True,
             )
     if args.out:
+        git = git_info(Path(__file__).resolve().parents[1])
         meta = {
             "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
-            "commit": git_commit(),
+            "commit": (git or {}).get("commit"),
+            "dirty": (git or {}).get("dirty"),
             "torch": th.__version__,
             "python": platform.python_version(),
             "device": args.device,
