@@ -17,6 +17,7 @@ from sb3_ve.benchmark import (
     format_time_cell,
     get_suite,
     load_aggregate,
+    plot_subgoal_error,
     plot_suite,
     ratio_of_medians,
     time_to_solve,
@@ -169,6 +170,25 @@ def test_plot_suite_draws_curves_and_time_to_solve(tmp_path):
     steps, values = seed_curves([short, results[3]], "success_random")
     # a run that did not stop early has no value after its last evaluation
     assert len(steps) == 5 and values[0, :2].tolist() == [0.0, 0.0] and np.isnan(values[0, 2:]).all()
+
+
+def test_plot_suite_adds_the_subgoal_error_beside_success(tmp_path):
+    """Runs that log the planner's subgoal error get a figure of it (planned and midpoint) beside success."""
+    results = _results()
+    assert plot_subgoal_error(get_suite("smoke"), results, tmp_path) is None  # nobody logs subgoal_mse
+    assert not (tmp_path / "subgoal_mse.png").exists()
+    for run in results[:3]:  # the VE runs
+        n = len(run["evaluations"]["timesteps"])
+        run["evaluations"]["subgoal_mse"] = [1.0 / (i + 1) for i in range(n)]
+        run["evaluations"]["subgoal_mse_midpoint"] = [0.6] * n
+    figures = plot_suite(get_suite("smoke"), results, aggregate(get_suite("smoke"), results), tmp_path)
+    assert len(figures) == 3 and (tmp_path / "subgoal_mse.png").stat().st_size > 5_000
+    error_ax, success_ax = figures[-1].axes
+    labels = error_ax.get_legend_handles_labels()[1]
+    assert labels == ["ve: planned (3 seeds)", "ve: (s + g) / 2 (3 seeds)"]  # sac_her logs no subgoal error
+    planned = error_ax.get_lines()[0].get_ydata()
+    assert planned[0] == pytest.approx(1.0) and planned[-1] == pytest.approx(np.mean([0.2, 1 / 3, 0.2]))
+    assert success_ax.get_title().endswith("success_hardest")
 
 
 def test_archived_v1_aggregates_stay_readable(tmp_path):

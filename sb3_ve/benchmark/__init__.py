@@ -78,7 +78,8 @@ A suite folder holds:
   VE / SAC + HER, and VE / RIS and VE / GCSL in ``pointmaze`` and ``stitch-u``, VE / ``ve_v01`` in the
   ``planner-*`` suites; :mod:`sb3_ve.benchmark.aggregation`);
 * ``plots/<metric>.png``: learning curves with the time to solve next to them
-  (:func:`~sb3_ve.benchmark.report.plot_suite`);
+  (:func:`~sb3_ve.benchmark.report.plot_suite`), and ``plots/subgoal_mse.png`` where VESAC runs log the
+  planner's subgoal error to the oracle (beside success, :func:`~sb3_ve.benchmark.report.plot_subgoal_error`);
 * ``meta.json``: every invocation that filled the folder (command, commit, runs launched), the
   settings, the package versions, and per run the commit and command that produced it.
 
@@ -115,6 +116,7 @@ from sb3_ve.benchmark.report import (
     format_table,
     format_time_cell,
     load_aggregate,
+    plot_subgoal_error,
     plot_suite,
     update_marked_section,
 )
@@ -197,6 +199,7 @@ __all__ = [
     "load_hyperparams",
     "main",
     "merge",
+    "plot_subgoal_error",
     "plot_suite",
     "ratio_of_medians",
     "read_results",

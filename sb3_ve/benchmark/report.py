@@ -25,6 +25,9 @@ RESULTS_BEGIN, RESULTS_END = "<!-- benchmark-results:begin -->", "<!-- benchmark
 #: how a censored time (not reached within the budget) is shown
 NOT_REACHED = "> budget"
 UNIT_LABELS = {"steps": "env steps", "train_time_s": "train s"}
+#: columns of ``evaluations.csv`` with the planner's subgoal error to the oracle midpoints (VESAC on mazes):
+#: pi^h's planned subgoals, and the straight-line midpoint (s + g) / 2 on the same states
+SUBGOAL_ERROR, MIDPOINT_ERROR = "subgoal_mse", "subgoal_mse_midpoint"
 
 
 # ---------------------------------------------------------------------------------------------- files
@@ -376,6 +379,86 @@ def _time_panel(
     ax.grid(alpha=0.3, axis="x")
 
 
+def _mean_curve(ax: Any, runs: Sequence[Mapping[str, Any]], metric: str, color: str, label: str, **style: Any) -> bool:
+    """Mean over the runs' seeds of a metric with a band of +- one standard deviation; False if no run has it."""
+    steps, values = seed_curves(runs, metric)
+    if steps.size == 0:
+        return False
+    with warnings.catch_warnings():  # all-NaN columns: "mean of empty slice"
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
+    ax.plot(
+        steps,
+        mean,
+        color=color,
+        marker="o",
+        markersize=3,
+        label=f"{label} ({len(values)} seed{'s' if len(values) > 1 else ''})",
+        **style,
+    )
+    ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
+    return True
+
+
+def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: str | Path | None = None) -> Any | None:
+    """
+    The planner's subgoal error beside success (issue 11): a row per env with the squared xy error of
+    pi^h's planned subgoals to the oracle's (``subgoal_mse``) of every method that logs it, the error of
+    the straight-line midpoint (s + g) / 2 on the same evaluation states (``subgoal_mse_midpoint``,
+    dashed), and next to it the same methods' success curves (``success_hardest``, else the suite's first
+    success metric). Means over seeds with a band of +- one standard deviation.
+
+    :param suite: the suite
+    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
+    :param out: folder of the PNG (``subgoal_mse.png``); None: do not save
+    :return: the matplotlib figure, or None when no run logs ``subgoal_mse``
+    """
+    from matplotlib.figure import Figure
+
+    planned = [run for run in results if SUBGOAL_ERROR in run.get("evaluations", {})]
+    if not planned:
+        return None
+    success = [metric for metric in suite.metrics if metric.startswith("success_")]
+    success_metric = "success_hardest" if "success_hardest" in success else (success[0] if success else None)
+    envs = sorted({run["env"] for run in planned})
+    methods = sorted({run["method"] for run in planned})
+    colors = {method: f"C{i % 10}" for i, method in enumerate(sorted({run["method"] for run in results}))}
+    n_cols = 2 if success_metric else 1
+    fig = Figure(figsize=(5.6 * n_cols, 3.8 * len(envs)))
+    axes = fig.subplots(len(envs), n_cols, squeeze=False)
+    for row, env in enumerate(envs):
+        runs = [run for run in planned if run["env"] == env]
+        budget = float(max(run["timesteps"] for run in runs))
+        ax = axes[row, 0]
+        for method in methods:
+            own = [run for run in runs if run["method"] == method]
+            _mean_curve(ax, own, SUBGOAL_ERROR, colors[method], f"{method}: planned")
+            _mean_curve(ax, own, MIDPOINT_ERROR, colors[method], f"{method}: (s + g) / 2", linestyle="--", alpha=0.7)
+        ax.set_title(f"{_short(env)}: subgoal error to the oracle")
+        ax.set_ylabel("squared xy error")
+        ax.set_ylim(bottom=0)
+        if success_metric:
+            ax_success = axes[row, 1]
+            for method in methods:
+                _mean_curve(
+                    ax_success, [run for run in runs if run["method"] == method], success_metric, colors[method], method
+                )
+            ax_success.set_title(f"{_short(env)}: {success_metric}")
+            ax_success.set_ylim(-0.02, 1.02)
+        for ax in axes[row]:
+            ax.set_xlabel("environment steps")
+            ax.set_xlim(0, budget * 1.04)
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize="small")
+    fig.suptitle(f"{suite.name} (v{suite.version}): planned subgoals against the oracle's, beside success")
+    fig.tight_layout()
+    if out is not None:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        fig.savefig(Path(out) / f"{SUBGOAL_ERROR}.png", dpi=100)
+    return fig
+
+
 def plot_suite(
     suite: Suite, results: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path | None = None
 ) -> list[Any]:
@@ -383,12 +466,13 @@ def plot_suite(
     One figure per metric of the suite: a row per env with the learning curves (mean over seeds with
     a band of +- one standard deviation; runs stopped early keep their last value) and, for success
     metrics, the time to solve next to them, in env steps (same axis as the curves) and in training
-    seconds without evaluation (median and 95 % interval per method and threshold).
+    seconds without evaluation (median and 95 % interval per method and threshold); and, when runs log
+    the planner's subgoal error, :func:`plot_subgoal_error`'s figure last.
 
     :param suite: the suite
     :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
     :param summary: their aggregate (:func:`~sb3_ve.benchmark.aggregation.aggregate`)
-    :param out: folder of the PNGs (``<metric>.png``); None: do not save
+    :param out: folder of the PNGs (``<metric>.png``, ``subgoal_mse.png``); None: do not save
     :return: the matplotlib figures
     """
     from matplotlib.figure import Figure
@@ -408,15 +492,7 @@ def plot_suite(
             budget = float(max(run["timesteps"] for run in runs))
             ax = axes[row, 0]
             for method in methods:
-                steps, values = seed_curves([run for run in runs if run["method"] == method], metric)
-                if steps.size == 0:
-                    continue
-                with warnings.catch_warnings():  # all-NaN columns: "mean of empty slice"
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
-                label = f"{method} ({len(values)} seed{'s' if len(values) > 1 else ''})"
-                ax.plot(steps, mean, color=colors[method], marker="o", markersize=3, label=label)
-                ax.fill_between(steps, mean - std, mean + std, color=colors[method], alpha=0.2, linewidth=0)
+                _mean_curve(ax, [run for run in runs if run["method"] == method], metric, colors[method], method)
             ax.set_title(f"{_short(env)}: {metric}")
             ax.set_xlabel("environment steps")
             ax.set_xlim(0, budget * 1.04)
@@ -446,4 +522,7 @@ def plot_suite(
             Path(out).mkdir(parents=True, exist_ok=True)
             fig.savefig(Path(out) / f"{metric}.png", dpi=100)
         figures.append(fig)
+    subgoal_figure = plot_subgoal_error(suite, results, out)
+    if subgoal_figure is not None:
+        figures.append(subgoal_figure)
     return figures
