@@ -20,6 +20,8 @@ pytest.importorskip("rl_zoo3")
 from sb3_ve.benchmark import (
     DEFAULT_OUT,
     StopRule,
+    build_matrix,
+    format_status,
     format_table,
     get_suite,
     is_committed_folder,
@@ -28,6 +30,7 @@ from sb3_ve.benchmark import (
     rebuild_suite,
     run_suite,
     suite_folder,
+    suite_status,
 )
 
 REPO = Path(__file__).resolve().parents[1]
@@ -198,3 +201,53 @@ def test_missing_zoo_extra_gives_the_install_hint():
     with pytest.raises(SystemExit) as exit_info:  # with the extra installed, --help works
         main(["--help"])
     assert exit_info.value.code == 0
+
+
+def _fake_finished_run(suite_dir: Path, spec, wall_time_s: float, commit: str, **spec_changes) -> None:
+    """A run folder with the result.json the runner writes (no training)."""
+    folder = suite_dir / spec.key
+    folder.mkdir(parents=True)
+    made = {**dataclasses.asdict(spec), **spec_changes}
+    result = {
+        "spec": made,
+        "timesteps": made["timesteps"],
+        "suite_version": spec.suite_version,
+        "final": {"timesteps": float(spec.timesteps)},
+        "wall_time_s": wall_time_s,
+        "git": {"commit": commit},
+    }
+    (folder / "result.json").write_text(json.dumps(result))
+
+
+def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys):
+    """--status: per cell the finished seeds, those to run (also those made with other settings), their estimated cost."""
+    suite = dataclasses.replace(get_suite("smoke"), name="status", seeds=(0, 1, 2))
+    specs = {(spec.method, spec.seed): spec for spec in build_matrix(suite)}
+    suite_dir = tmp_path / "status"
+    _fake_finished_run(suite_dir, specs["sac_her", 0], 100.0, "a" * 40)
+    _fake_finished_run(suite_dir, specs["sac_her", 1], 300.0, "b" * 40)
+    _fake_finished_run(suite_dir, specs["sac_her", 2], 50.0, "b" * 40, timesteps=999)  # other settings: not resumed
+    status = suite_status(suite, out=tmp_path)
+    sac, ve = status["cells"]
+    assert (sac["method"], sac["finished"], sac["missing"], sac["other_settings"]) == ("sac_her", [0, 1], [], [2])
+    assert sac["commits"] == ["a" * 40, "b" * 40] and sac["estimated_from"] == "cell"
+    assert sac["missing_s"] == pytest.approx(200.0)  # the median of 100 s and 300 s, for one run
+    assert ve["finished"] == [] and ve["missing"] == [0, 1, 2] and ve["missing_s"] is None  # no vesac run to go by
+    _fake_finished_run(suite_dir, specs["ve", 0], 400.0, "c" * 40)
+    ve = suite_status(suite, out=tmp_path)["cells"][1]
+    assert ve["estimated_from"] == "cell" and ve["missing_s"] == pytest.approx(800.0)
+
+    text = format_status(suite_status(suite, out=tmp_path), jobs=2)
+    assert text.startswith(f"Suite status (v{suite.version}) in {suite_dir.resolve()}: 3 of 6 runs finished, 3 to run")
+    assert "about 0.3 h of runs (0.1 h with 2 jobs)" in text
+    assert "| PointMaze-U-v0 | sac_her | 400 | 0 1 | -; made with other settings (delete to rerun): 2 | 200 s |" in text
+    assert "| PointMaze-U-v0 | ve | 400 | 0 | 1 2 | 400 s | 0.2 h (cell) | ccccccc |" in text
+    assert not (suite_dir / "meta.json").exists()  # nothing written
+
+    main(["--status", "pointmaze", "--save-results"])  # the committed folder
+    out = capsys.readouterr().out
+    assert out.startswith("Suite pointmaze (v2) in ") and "| PointMaze-U-v0 | sac_her | 40k | 0 1 2 3 4 | - |" in out
+    os.makedirs(tmp_path / "old" / "status")
+    (tmp_path / "old" / "status" / "meta.json").write_text(json.dumps({"suite_version": 1}))
+    with pytest.raises(ValueError, match="version 1, the suite is now version"):
+        suite_status(dataclasses.replace(suite, version=2), out=tmp_path / "old")

@@ -83,6 +83,9 @@ A suite folder holds:
 * ``meta.json``: every invocation that filled the folder (command, commit, runs launched), the
   settings, the package versions, and per run the commit and command that produced it.
 
+``--status SUITE`` (:func:`~sb3_ve.benchmark.runner.suite_status`) lists, cell by cell, the finished seeds,
+the ones still to run and their cost estimated from the finished runs; nothing is run.
+
 ``--rebuild SUITE`` regenerates ``results.csv``, ``aggregate.json``, the plots and ``meta.json``'s
 run list from the runs' small files alone, so they can be rebuilt on a fresh clone.
 
@@ -113,6 +116,7 @@ from sb3_ve.benchmark.report import (
     find_aggregates,
     format_cell,
     format_ratio,
+    format_status,
     format_table,
     format_time_cell,
     load_aggregate,
@@ -133,6 +137,7 @@ from sb3_ve.benchmark.runner import (
     rebuild_suite,
     run_suite,
     suite_folder,
+    suite_status,
     train_command,
     versions,
 )
@@ -191,6 +196,7 @@ __all__ = [
     "find_aggregates",
     "format_cell",
     "format_ratio",
+    "format_status",
     "format_table",
     "format_time_cell",
     "get_suite",
@@ -206,6 +212,7 @@ __all__ = [
     "rebuild_suite",
     "run_suite",
     "suite_folder",
+    "suite_status",
     "time_to_solve",
     "time_to_solve_ratio",
     "train_command",

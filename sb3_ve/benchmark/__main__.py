@@ -9,6 +9,7 @@ Usage::
     python -m sb3_ve.benchmark --suite pointmaze --save-results --envs sb3_ve/PointMaze-U-v0 --seeds 0 1   # part of it
     python -m sb3_ve.benchmark --suite stitch-u --save-results --backend ray --ray-address auto
     python -m sb3_ve.benchmark --rebuild pointmaze --save-results # results.csv, aggregate.json, plots from the committed runs
+    python -m sb3_ve.benchmark --status pointmaze --save-results  # committed and missing runs, the cost of the rest
     python -m sb3_ve.benchmark --table                            # Markdown tables of the committed (and archived) suites
     python -m sb3_ve.benchmark --table --out logs/benchmarks      # ... of your experiments
     python -m sb3_ve.benchmark --table --update-readme README.md  # ... also written into the README's results section
@@ -67,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"print Markdown tables of these aggregate.json files (default: the suites under --results-dir, "
         f"{RESULTS_DIR}, and their archived versions; or under --out when it is given)",
     )
+    action.add_argument(
+        "--status",
+        choices=sorted(SUITES),
+        metavar="SUITE",
+        help="run nothing: which runs of this suite's matrix are finished and which are missing, with the cost of the "
+        "missing ones estimated from the finished runs (with --save-results: the committed folder)",
+    )
     action.add_argument("--list", action="store_true", help="list the suites and methods")
     parser.add_argument("--out", default=None, help=f"folder of experiments (default: {DEFAULT_OUT}, ignored by git)")
     parser.add_argument(
@@ -123,8 +131,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             "Install it with: pip install 'sb3-ve[zoo]'\n"
         )
         raise SystemExit(1)
-    from sb3_ve.benchmark.report import find_aggregates, format_table, load_aggregate, update_marked_section
-    from sb3_ve.benchmark.runner import DEFAULT_OUT, rebuild_suite, run_suite
+    from sb3_ve.benchmark.report import find_aggregates, format_status, format_table, load_aggregate, update_marked_section
+    from sb3_ve.benchmark.runner import DEFAULT_OUT, rebuild_suite, run_suite, suite_status
     from sb3_ve.benchmark.suites import METHODS, SUITES, describe_suite
 
     parser = build_parser()
@@ -154,6 +162,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.save_results and args.out is not None:
         parser.error("--save-results writes into --results-dir; --out is for experiments: pass one of them")
     try:
+        if args.status is not None:
+            status = suite_status(args.status, out=out, save_results=args.save_results, results_dir=args.results_dir)
+            print(format_status(status, jobs=args.jobs or 1))
+            return
         if args.rebuild is not None:
             rebuild_suite(
                 args.rebuild, out=out, save_results=args.save_results, results_dir=args.results_dir, plots=not args.no_plots

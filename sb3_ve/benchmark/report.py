@@ -299,6 +299,51 @@ def format_table(
     return "\n".join(lines)
 
 
+def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
+    """
+    A suite folder's share of its matrix (:func:`~sb3_ve.benchmark.runner.suite_status`) as text: a
+    summary line with the estimated cost of the runs still to do, and a Markdown table per cell.
+
+    :param status: the output of :func:`~sb3_ve.benchmark.runner.suite_status`
+    :param jobs: runs side by side, for the wall-clock estimate
+    :return: Markdown text
+    """
+    cells = status["cells"]
+    n_runs = sum(len(c["finished"]) + len(c["missing"]) + len(c["other_settings"]) for c in cells)
+    n_finished = sum(len(c["finished"]) for c in cells)
+    unknown = sum(len(c["missing"]) + len(c["other_settings"]) for c in cells if c["missing_s"] is None)
+    cost = sum(c["missing_s"] for c in cells if c["missing_s"] is not None) / 3600
+    summary = (
+        f"Suite {status['suite']} (v{status['version']}) in {status['folder']}: {n_finished} of {n_runs} runs finished, "
+        f"{n_runs - n_finished} to run"
+    )
+    if n_runs > n_finished:
+        summary += f", about {cost:.1f} h of runs" + (f" ({cost / jobs:.1f} h with {jobs} jobs)" if jobs > 1 else "")
+        summary += " estimated from the finished runs (column 'estimate from'; early stops not foreseen)"
+        summary += f"; {unknown} run(s) without an estimate" if unknown else ""
+    rows = []
+    for cell in cells:
+        missing = " ".join(map(str, cell["missing"])) or "-"
+        if cell["other_settings"]:
+            missing += f"; made with other settings (delete to rerun): {' '.join(map(str, cell['other_settings']))}"
+        times = cell["wall_time_s"]
+        estimate = "-" if not cell["estimated_from"] else f"{cell['missing_s'] / 3600:.1f} h ({cell['estimated_from']})"
+        rows.append(
+            [
+                _short(cell["env"]),
+                cell["method"],
+                format_amount(float(cell["timesteps"]), "steps"),
+                " ".join(map(str, cell["finished"])) or "-",
+                missing,
+                f"{float(np.median(times)):.0f} s" if times else "-",
+                estimate if cell["missing_s"] != 0.0 else "-",
+                " ".join(commit[:7] for commit in cell["commits"]) or "-",
+            ]
+        )
+    header = ["env", "method", "budget", "finished seeds", "to run", "s per run (median)", "to run: estimate from", "commits"]
+    return "\n".join([summary + ".", "", *markdown_table(header, rows)])
+
+
 def update_marked_section(path: str | Path, text: str) -> None:
     """
     Replace the text between :data:`RESULTS_BEGIN` and :data:`RESULTS_END` in a Markdown file.

@@ -25,10 +25,12 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import platform
 import shlex
 import shutil
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -652,6 +654,86 @@ def rebuild_suite(
     )
     _write_meta(suite_dir, meta)
     return summary
+
+
+#: what the cost of a cell's missing runs is estimated from, in this order: finished runs that share these fields
+ESTIMATE_BASES = {"cell": ("env", "method"), "algo on env": ("env", "algo"), "method": ("method",), "algo": ("algo",)}
+
+
+def suite_status(
+    suite: str | Suite,
+    out: str | Path = DEFAULT_OUT,
+    save_results: bool = False,
+    results_dir: str | Path = RESULTS_DIR,
+) -> dict[str, Any]:
+    """
+    What a suite folder holds of the suite's matrix, cell by cell; nothing is run or written.
+
+    The cost of a cell's missing runs is estimated from finished runs of the folder, as their median
+    wall-clock seconds (evaluations included) per env step trained times the cell's budget: from the
+    cell's own runs, else the same algorithm's on the same env, else the same method's on another env,
+    else the same algorithm's anywhere (``estimated_from`` says which). Early stops are not foreseen, so
+    for envs with a stop rule the estimate is an upper bound.
+
+    :param suite: suite name or :class:`Suite`
+    :param out: experiments root (without ``save_results``)
+    :param save_results: the committed folder ``<results_dir>/<suite>/``
+    :param results_dir: root of the committed results
+    :return: ``{"suite", "version", "folder", "cells": [...]}``, a cell being ``{"env", "method", "algo",
+        "timesteps", "finished", "missing", "other_settings", "wall_time_s", "commits", "missing_s",
+        "estimated_from"}``: seeds with a ``result.json`` of the matrix's settings, seeds without one,
+        seeds whose ``result.json`` was made with other settings (the runner refuses to resume those),
+        the finished runs' wall-clock seconds and commits, the estimate for the seeds still to run (None
+        without any finished run to estimate from) and its basis (``"cell"``, ``"algo on env"``,
+        ``"method"``, ``"algo"``)
+    :raises ValueError: for a folder of another suite version
+    """
+    suite = get_suite(suite) if isinstance(suite, str) else suite
+    suite_dir = (Path(results_dir) if save_results else Path(out)).resolve() / suite.name
+    found = _folder_version(suite_dir) if suite_dir.is_dir() else None
+    if found is not None and found != suite.version:
+        raise ValueError(
+            f"{suite_dir} holds results of suite {suite.name!r} version {found}, the suite is now version {suite.version}: "
+            "none of its runs count (archive them, see --save-results)."
+        )
+    cells: dict[tuple[str, str], dict[str, Any]] = {}
+    rates: list[dict[str, Any]] = []  # env, method, algo and seconds per env step of the finished runs
+    for spec in build_matrix(suite, within_suite=save_results):
+        cell = cells.setdefault(
+            (spec.env, spec.method),
+            {"env": spec.env, "method": spec.method, "algo": spec.algo, "timesteps": spec.timesteps, "finished": [],
+             "missing": [], "other_settings": [], "wall_time_s": [], "commits": []},
+        )  # fmt: skip
+        try:
+            finished = check_finished_run(suite_dir, spec)
+        except ValueError:
+            cell["other_settings"].append(spec.seed)
+            continue
+        if not finished:
+            cell["missing"].append(spec.seed)
+            continue
+        result = json.loads((suite_dir / spec.key / RESULT_FILE).read_text())
+        cell["finished"].append(spec.seed)
+        wall = float(result.get("wall_time_s", math.nan))
+        cell["wall_time_s"].append(wall)
+        trained = float((result.get("final") or {}).get("timesteps") or spec.timesteps)
+        if math.isfinite(wall) and trained > 0:
+            rates.append({"env": spec.env, "method": spec.method, "algo": spec.algo, "rate": wall / trained})
+        commit = (result.get("git") or {}).get("commit")
+        if commit and commit not in cell["commits"]:
+            cell["commits"].append(commit)
+    for cell in cells.values():
+        todo = len(cell["missing"]) + len(cell["other_settings"])
+        cell["missing_s"], cell["estimated_from"] = (0.0, None) if not todo else (None, None)
+        if not todo:
+            continue
+        for basis, keys in ESTIMATE_BASES.items():
+            chosen = [run["rate"] for run in rates if all(run[key] == cell[key] for key in keys)]
+            if chosen:
+                cell["missing_s"] = float(statistics.median(chosen)) * cell["timesteps"] * todo
+                cell["estimated_from"] = basis
+                break
+    return {"suite": suite.name, "version": suite.version, "folder": str(suite_dir), "cells": list(cells.values())}
 
 
 # ---------------------------------------------------------------------------------------------- matrix
