@@ -251,3 +251,23 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
     (tmp_path / "old" / "status" / "meta.json").write_text(json.dumps({"suite_version": 1}))
     with pytest.raises(ValueError, match="version 1, the suite is now version"):
         suite_status(dataclasses.replace(suite, version=2), out=tmp_path / "old")
+
+
+@needs_git
+def test_runs_being_added_do_not_mark_the_code_dirty(tmp_path):
+    """A suite's untracked runs under benchmarks/results/ leave 'dirty' False; code changes and other files set it."""
+    from sb3_ve.benchmark.runner import git_info
+
+    repo = tmp_path / "repo"
+    (repo / "benchmarks" / "results" / "pointmaze" / "runs").mkdir(parents=True)
+    (repo / "code.py").write_text("x = 1\n")
+    _git(repo, "init", "-q")
+    _git(repo, "add", "code.py")
+    _git(repo, "commit", "-qm", "code")
+    (repo / "benchmarks" / "results" / "pointmaze" / "runs" / "result.json").write_text("{}")
+    assert git_info(repo) == {"commit": _git(repo, "rev-parse", "HEAD").strip(), "dirty": False}
+    (repo / "notes.py").write_text("y = 2\n")
+    assert git_info(repo)["dirty"] is True  # an untracked file elsewhere may be code
+    (repo / "notes.py").unlink()
+    (repo / "code.py").write_text("x = 2\n")
+    assert git_info(repo)["dirty"] is True

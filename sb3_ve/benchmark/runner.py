@@ -320,6 +320,9 @@ def git_info(path: str | Path | None = None) -> dict[str, Any] | None:
     """
     The git commit of a working tree and whether it had uncommitted changes.
 
+    Untracked files under :data:`RESULTS_DIR` do not count as changes: they are the runs a suite is
+    adding (committed after they finish), not changes to the code that produces them.
+
     :param path: a folder of the working tree (default: the repository of this package)
     :return: ``{"commit", "dirty"}``, or None outside a git working tree
     """
@@ -328,10 +331,14 @@ def git_info(path: str | Path | None = None) -> dict[str, Any] | None:
         commit = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True
         ).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=root, capture_output=True, text=True, check=True).stdout
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=all"], cwd=root, capture_output=True, text=True, check=True
+        ).stdout
     except (OSError, subprocess.CalledProcessError):
         return None
-    return {"commit": commit, "dirty": bool(dirty.strip())}
+    results = Path(RESULTS_DIR).as_posix() + "/"
+    changes = [line for line in status.splitlines() if line and not (line.startswith("?? ") and line[3:].startswith(results))]
+    return {"commit": commit, "dirty": bool(changes)}
 
 
 def versions() -> dict[str, Any]:
