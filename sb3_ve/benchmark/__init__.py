@@ -75,7 +75,7 @@ A suite folder holds:
   95 % percentile-bootstrap interval, the runs stopped early, the time to solve (median over seeds
   with its interval, per success metric and threshold, in env steps and in training seconds without
   evaluation) and the time-to-solve ratios of the suite's ``ratios`` (:attr:`~sb3_ve.benchmark.suites.Suite.ratios`:
-  VE / SAC + HER, and VE / RIS and VE / GCSL in ``pointmaze`` and ``stitch-u``, VE / ``ve_v01`` in the
+  VE / SAC + HER, and VE / RIS, VE / GCSL and VE / ``ve_oracle`` in ``pointmaze`` and ``stitch-u``, VE / ``ve_v01`` in the
   ``planner-*`` suites; :mod:`sb3_ve.benchmark.aggregation`);
 * ``plots/<metric>.png``: learning curves with the time to solve next to them
   (:func:`~sb3_ve.benchmark.report.plot_suite`), and ``plots/subgoal_mse.png`` where VESAC runs log the

@@ -251,8 +251,9 @@ _PLANNER_METHODS = (
     "ve_oracle",
     "sac_her",
 )
-#: time-to-solve ratios the suites report: VE against each baseline
-_RATIOS = (("ve", "sac_her"), ("ve", "ris"), ("ve", "gcsl"))
+#: time-to-solve ratios the suites report: VE against each baseline, and against its oracle-subgoal upper bound
+#: (how far the planner is from the oracle's subgoals, issue 11)
+_RATIOS = (("ve", "sac_her"), ("ve", "ris"), ("ve", "gcsl"), ("ve", "ve_oracle"))
 
 #: Overrides of the benchmark suites (but ``smoke``): batch 128 and [128, 128] networks, to fit CPU budgets.
 CPU_SCALE: dict[str, dict[str, Any]] = {
