@@ -319,7 +319,7 @@ def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
     )
     if n_runs > n_finished:
         summary += f", about {cost:.1f} h of runs" + (f" ({cost / jobs:.1f} h with {jobs} jobs)" if jobs > 1 else "")
-        summary += " estimated from the finished runs (column 'estimate from'; early stops not foreseen)"
+        summary += " estimated from the finished runs (column 'to run: estimate from'; early stops not foreseen)"
         summary += f"; {unknown} run(s) without an estimate" if unknown else ""
     rows = []
     for cell in cells:
@@ -336,7 +336,7 @@ def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
                 " ".join(map(str, cell["finished"])) or "-",
                 missing,
                 f"{float(np.median(times)):.0f} s" if times else "-",
-                estimate if cell["missing_s"] != 0.0 else "-",
+                estimate,
                 " ".join(commit[:7] for commit in cell["commits"]) or "-",
             ]
         )
