@@ -233,6 +233,8 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
     assert sac["commits"] == ["a" * 40, "b" * 40] and sac["estimated_from"] == "cell"
     assert sac["missing_s"] == pytest.approx(200.0)  # the median of 100 s and 300 s, for one run
     assert ve["finished"] == [] and ve["missing"] == [0, 1, 2] and ve["missing_s"] is None  # no vesac run to go by
+    empty = format_status(suite_status(suite, out=tmp_path / "nothing"))
+    assert "0 of 6 runs finished, 6 to run, none of them estimated (no finished run in the folder to go by)." in empty
     _fake_finished_run(suite_dir, specs["ve", 0], 400.0, "c" * 40)
     ve = suite_status(suite, out=tmp_path)["cells"][1]
     assert ve["estimated_from"] == "cell" and ve["missing_s"] == pytest.approx(800.0)

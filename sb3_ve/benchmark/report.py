@@ -317,7 +317,9 @@ def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
         f"Suite {status['suite']} (v{status['version']}) in {status['folder']}: {n_finished} of {n_runs} runs finished, "
         f"{n_runs - n_finished} to run"
     )
-    if n_runs > n_finished:
+    if n_runs > n_finished and unknown == n_runs - n_finished:
+        summary += ", none of them estimated (no finished run in the folder to go by)"
+    elif n_runs > n_finished:
         summary += f", about {cost:.1f} h of runs" + (f" ({cost / jobs:.1f} h with {jobs} jobs)" if jobs > 1 else "")
         summary += " estimated from the finished runs (column 'to run: estimate from'; early stops not foreseen)"
         summary += f"; {unknown} run(s) without an estimate" if unknown else ""
