@@ -211,3 +211,12 @@ def test_archived_v1_aggregates_stay_readable(tmp_path):
     broken.write_text("[]")
     with pytest.raises(ValueError, match=r"not an aggregate\.json"):
         load_aggregate(broken)
+
+
+def test_find_aggregates_lists_the_main_suites_first(tmp_path):
+    """Suites in the order of SUITES (pointmaze before the planner suites), other folders after them, archived last."""
+    for folder in ("zzz", "planner-u", "pointmaze", "archive/pointmaze-v1", "stitch-u"):
+        (tmp_path / folder).mkdir(parents=True)
+        (tmp_path / folder / "aggregate.json").write_text("{}")
+    names = [str(path.parent.relative_to(tmp_path)) for path in find_aggregates(tmp_path)]
+    assert names == ["pointmaze", "stitch-u", "planner-u", "zzz", "archive/pointmaze-v1"]

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from sb3_ve.benchmark.aggregation import TIME_UNITS, time_to_solve_ratio
-from sb3_ve.benchmark.suites import Suite
+from sb3_ve.benchmark.suites import SUITES, Suite
 
 #: markers of the generated results section of a Markdown file (``--update-readme``)
 RESULTS_BEGIN, RESULTS_END = "<!-- benchmark-results:begin -->", "<!-- benchmark-results:end -->"
@@ -33,14 +33,19 @@ SUBGOAL_ERROR, MIDPOINT_ERROR = "subgoal_mse", "subgoal_mse_midpoint"
 # ---------------------------------------------------------------------------------------------- files
 def find_aggregates(results_dir: str | Path, archived: bool = True) -> list[Path]:
     """
-    The ``aggregate.json`` files of a results folder: ``<suite>/aggregate.json``, then (``archived``)
-    ``archive/<suite>-v<version>/aggregate.json``.
+    The ``aggregate.json`` files of a results folder: ``<suite>/aggregate.json`` in the order of
+    :data:`~sb3_ve.benchmark.suites.SUITES` (the main suites first; other folders after them, by name),
+    then (``archived``) ``archive/<suite>-v<version>/aggregate.json``.
 
     :param results_dir: e.g. ``benchmarks/results`` or ``logs/benchmarks``
     :param archived: include the archived suite versions
     """
+    order = {name: i for i, name in enumerate(SUITES)}
     root = Path(results_dir)
-    files = sorted(path for path in root.glob("*/aggregate.json") if path.parent.name != "archive")
+    files = sorted(
+        (path for path in root.glob("*/aggregate.json") if path.parent.name != "archive"),
+        key=lambda path: (order.get(path.parent.name, len(order)), path.parent.name),
+    )
     if archived:
         files += sorted(root.glob("archive/*/aggregate.json"))
     return files
