@@ -431,11 +431,11 @@ def _time_panel(
     ax.grid(alpha=0.3, axis="x")
 
 
-def _mean_curve(ax: Any, runs: Sequence[Mapping[str, Any]], metric: str, color: str, label: str, **style: Any) -> bool:
-    """Mean over the runs' seeds of a metric with a band of +- one standard deviation; False if no run has it."""
+def _mean_curve(ax: Any, runs: Sequence[Mapping[str, Any]], metric: str, color: str, label: str, **style: Any) -> None:
+    """Mean over the runs' seeds of a metric with a band of +- one standard deviation (nothing if no run has it)."""
     steps, values = seed_curves(runs, metric)
     if steps.size == 0:
-        return False
+        return
     with warnings.catch_warnings():  # all-NaN columns: "mean of empty slice"
         warnings.simplefilter("ignore", RuntimeWarning)
         mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
@@ -449,7 +449,6 @@ def _mean_curve(ax: Any, runs: Sequence[Mapping[str, Any]], metric: str, color: 
         **style,
     )
     ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
-    return True
 
 
 def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: str | Path | None = None) -> Any | None:
@@ -486,17 +485,14 @@ def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: 
             own = [run for run in runs if run["method"] == method]
             _mean_curve(ax, own, SUBGOAL_ERROR, colors[method], f"{method}: planned")
             _mean_curve(ax, own, MIDPOINT_ERROR, colors[method], f"{method}: (s + g) / 2", linestyle="--", alpha=0.7)
+            if success_metric:
+                _mean_curve(axes[row, 1], own, success_metric, colors[method], method)
         ax.set_title(f"{_short(env)}: subgoal error to the oracle")
         ax.set_ylabel("squared xy error")
         ax.set_ylim(bottom=0)
         if success_metric:
-            ax_success = axes[row, 1]
-            for method in methods:
-                _mean_curve(
-                    ax_success, [run for run in runs if run["method"] == method], success_metric, colors[method], method
-                )
-            ax_success.set_title(f"{_short(env)}: {success_metric}")
-            ax_success.set_ylim(-0.02, 1.02)
+            axes[row, 1].set_title(f"{_short(env)}: {success_metric}")
+            axes[row, 1].set_ylim(-0.02, 1.02)
         for ax in axes[row]:
             ax.set_xlabel("environment steps")
             ax.set_xlim(0, budget * 1.04)

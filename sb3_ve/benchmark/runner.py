@@ -457,7 +457,13 @@ def suite_folder(
                 f"--save-results to experiment in --out (default {DEFAULT_OUT}/)."
             )
     suite_dir = Path(results_dir).resolve() / suite.name
-    found = _folder_version(suite_dir)
+    _require_suite_version(suite, suite_dir, results_dir)
+    return suite_dir
+
+
+def _require_suite_version(suite: Suite, suite_dir: Path, results_dir: str | Path) -> None:
+    """Refuse a folder that holds results of another version of the suite (they must be archived first)."""
+    found = _folder_version(suite_dir) if suite_dir.is_dir() else None
     if found is not None and found != suite.version:
         archive = Path(results_dir) / ARCHIVE / f"{suite.name}-v{found}"
         raise ValueError(
@@ -465,7 +471,6 @@ def suite_folder(
             f"{suite.version}: archive them first (git mv {Path(results_dir) / suite.name} {archive}), so that the old "
             "results are kept and labelled as such."
         )
-    return suite_dir
 
 
 def _normalized(value: Any) -> Any:
@@ -696,13 +701,9 @@ def suite_status(
     :raises ValueError: for a folder of another suite version
     """
     suite = get_suite(suite) if isinstance(suite, str) else suite
-    suite_dir = (Path(results_dir) if save_results else Path(out)).resolve() / suite.name
-    found = _folder_version(suite_dir) if suite_dir.is_dir() else None
-    if found is not None and found != suite.version:
-        raise ValueError(
-            f"{suite_dir} holds results of suite {suite.name!r} version {found}, the suite is now version {suite.version}: "
-            "none of its runs count (archive them, see --save-results)."
-        )
+    root = Path(results_dir) if save_results else Path(out)
+    suite_dir = root.resolve() / suite.name
+    _require_suite_version(suite, suite_dir, root)
     cells: dict[tuple[str, str], dict[str, Any]] = {}
     rates: list[dict[str, Any]] = []  # env, method, algo and seconds per env step of the finished runs
     for spec in build_matrix(suite, within_suite=save_results):
