@@ -732,7 +732,7 @@ def suite_status(
             cell["commits"].append(commit)
     for cell in cells.values():
         todo = len(cell["missing"]) + len(cell["other_settings"])
-        cell["missing_s"], cell["estimated_from"] = (0.0, None) if not todo else (None, None)
+        cell["missing_s"], cell["estimated_from"] = (None if todo else 0.0), None
         if not todo:
             continue
         for basis, keys in ESTIMATE_BASES.items():
