@@ -10,7 +10,8 @@ for virtual goals (see :class:`sb3_ve.buffers.VirtualExperienceReplayBuffer`).
 Three pieces live here:
 
 * :class:`TaskFIFO`: the ring buffer ``B_l`` of recent task features;
-* :class:`BoundedAffineCouplingTransform`: nflows' affine coupling with a symmetric scale bound;
+* :class:`BoundedAffineCouplingTransform`: nflows' affine coupling with a symmetric scale bound
+  (and :func:`real_nvp_log_prob`, the flow's log-density in fewer tensor operations than nflows' modules);
 * :class:`TaskDensityModel`: flow + running input standardisation + FIFO + optimizer.
 """
 
@@ -57,12 +58,19 @@ class BoundedAffineCouplingTransform(AffineCouplingTransform):
             raise ValueError(f"log_scale_bound must be > 0, got {log_scale_bound}")
         self.log_scale_bound = float(log_scale_bound)
 
-    def _scale_and_shift(self, transform_params: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def log_scale_and_shift(self, transform_params: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param transform_params: the coupling network's output, ``[shift, unconstrained scale]``
+        :return: ``log scale = b * tanh(u / b)`` and the shift
+        """
         unconstrained_scale = transform_params[:, self.num_transform_features :, ...]
         shift = transform_params[:, : self.num_transform_features, ...]
         bound = self.log_scale_bound
-        scale = th.exp(bound * th.tanh(unconstrained_scale / bound))
-        return scale, shift
+        return bound * th.tanh(unconstrained_scale / bound), shift
+
+    def _scale_and_shift(self, transform_params: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        log_scale, shift = self.log_scale_and_shift(transform_params)
+        return th.exp(log_scale), shift
 
 
 def build_real_nvp(
@@ -97,6 +105,44 @@ def build_real_nvp(
         layers.append(BoundedAffineCouplingTransform(mask.clone(), create_net, log_scale_bound=log_scale_bound))
         mask = -mask
     return Flow(CompositeTransform(layers), StandardNormal([features]))
+
+
+def real_nvp_log_prob(flow: Flow, inputs: th.Tensor) -> th.Tensor:
+    """
+    ``flow.log_prob(inputs)`` of a flow made by :func:`build_real_nvp`, in fewer tensor operations.
+
+    The same parameters and the same maths as nflows' modules (the affine couplings of
+    :class:`BoundedAffineCouplingTransform`, their residual networks, the standard normal base), but
+    the alternating masks are used as two halves of the input (the even and the odd coordinates), so
+    that no layer gathers or scatters coordinates, and ``log scale`` enters the log-determinant
+    directly. At the task-density model's sizes (4-d features, width 32) a call costs about as much as
+    its number of tensor operations, so this halves the curriculum's scoring time (issue 12).
+    Gradients flow as through ``flow.log_prob``; the tests check both against nflows.
+
+    :param flow: a flow of :func:`build_real_nvp` (affine couplings with alternating masks, the first
+        layer's identity part the even coordinates; residual coupling networks without batch norm or dropout)
+    :param inputs: (n, features) points
+    :return: (n,) log-densities
+    """
+    halves = [inputs[:, 0::2], inputs[:, 1::2]]  # [the first layer's identity part, its transformed part]
+    logabsdet = inputs.new_zeros(inputs.shape[0])
+    for index, layer in enumerate(flow._transform._transforms):
+        identity, transformed = halves[index % 2], halves[1 - index % 2]
+        net = layer.transform_net
+        hidden = net.initial_layer(identity)
+        for block in net.blocks:
+            hidden = hidden + block.linear_layers[1](F.relu(block.linear_layers[0](F.relu(hidden))))
+        params = net.final_layer(hidden)
+        if hasattr(layer, "log_scale_and_shift"):  # BoundedAffineCouplingTransform
+            log_scale, shift = layer.log_scale_and_shift(params)
+            scale = log_scale.exp()
+        else:  # another affine coupling (nflows' own): its scale function
+            scale, shift = layer._scale_and_shift(params)
+            log_scale = scale.log()
+        halves[1 - index % 2] = th.addcmul(shift, transformed, scale)
+        logabsdet = logabsdet + log_scale.sum(dim=1)
+    squares = halves[0].square().sum(dim=1) + halves[1].square().sum(dim=1)
+    return -0.5 * squares - flow._distribution._log_z + logabsdet
 
 
 class TaskFIFO:
@@ -298,7 +344,7 @@ class TaskDensityModel:
         if len(self.fifo) == 0:
             return None
         x = self._standardise(self.fifo.sample(self.batch_size))
-        loss = -self.flow.log_prob(x).mean()
+        loss = -real_nvp_log_prob(self.flow, x).mean()
         if not th.isfinite(loss):
             self.n_nonfinite_steps += 1
             return None
@@ -324,7 +370,7 @@ class TaskDensityModel:
         :param features: (n, feature_dim) task features
         :return: (n,) log e(s, g); may hold non-finite values, which callers must mask
         """
-        return self.flow.log_prob(self._standardise(features)).cpu().numpy()
+        return real_nvp_log_prob(self.flow, self._standardise(features)).cpu().numpy()
 
 
 def task_features(achieved_goal: np.ndarray, goal: np.ndarray, indices: Sequence[int] | None = None) -> np.ndarray:

@@ -10,7 +10,14 @@ import torch as th
 from nflows.transforms.coupling import AffineCouplingTransform
 
 import sb3_ve.density as density_module
-from sb3_ve.density import BoundedAffineCouplingTransform, TaskDensityModel, TaskFIFO, build_real_nvp, task_features
+from sb3_ve.density import (
+    BoundedAffineCouplingTransform,
+    TaskDensityModel,
+    TaskFIFO,
+    build_real_nvp,
+    real_nvp_log_prob,
+    task_features,
+)
 
 # 4 tight components at the corners of a square of side 2
 MEANS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
@@ -79,6 +86,39 @@ def test_symmetric_scale_bound_beats_stock_coupling(monkeypatch):
     stock_ll, _ = fit_mixture(**kwargs)
     assert stock_ll < -1.8
     assert bounded_ll > stock_ll + 2.0
+
+
+@pytest.mark.parametrize("features", [2, 3, 4, 5])
+@pytest.mark.parametrize("num_blocks", [1, 2])
+@pytest.mark.parametrize("stock", [False, True])
+def test_lean_log_prob_equals_nflows_in_value_and_gradient(features, num_blocks, stock, monkeypatch):
+    """real_nvp_log_prob computes nflows' Flow.log_prob (bounded or stock couplings), gradients included."""
+    if stock:
+        monkeypatch.setattr(density_module, "BoundedAffineCouplingTransform", StockAffineCoupling)
+    th.manual_seed(features + 10 * num_blocks)
+    flow = build_real_nvp(features, hidden_features=16, num_layers=5, num_blocks_per_layer=num_blocks).double()
+    for parameter in flow.parameters():  # away from the near-identity initialisation
+        parameter.data.normal_(0.0, 0.3)
+    x = th.randn(64, features, dtype=th.float64, requires_grad=True)
+    expected, lean = flow.log_prob(x), real_nvp_log_prob(flow, x)
+    np.testing.assert_allclose(lean.detach().numpy(), expected.detach().numpy(), rtol=1e-10)
+    inputs = [x, *flow.parameters()]
+    for got, want in zip(th.autograd.grad(lean.sum(), inputs), th.autograd.grad(expected.sum(), inputs), strict=True):
+        np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-8, atol=1e-8)
+
+
+def test_density_model_scores_with_the_flows_own_log_prob():
+    """The model's log_density (and so the curriculum) is the nflows flow's log-density of the standardised rows."""
+    np.random.seed(0)
+    th.manual_seed(0)
+    model = TaskDensityModel(feature_dim=4, fifo_size=5_000, batch_size=256)
+    model.push(np.random.randn(5_000, 4) * [1.0, 2.0, 3.0, 0.5])
+    for _ in range(50):
+        model.train_step()
+    rows = np.random.randn(300, 4)
+    with th.no_grad():
+        expected = model.flow.log_prob(model._standardise(rows)).numpy()
+    np.testing.assert_allclose(model.log_density(rows), expected, rtol=1e-5, atol=1e-5)
 
 
 def test_bounded_coupling_scale_range_and_identity_init():
