@@ -64,6 +64,8 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "64_density_candidates": {"replay_buffer_kwargs": {"n_candidates": 64}},
     "every_virtual_row_scored": {"replay_buffer_kwargs": {"density_scored_fraction": 1.0}},
     "hindsight_objective": {"subgoal_objective": "hindsight"},
+    "pi_h_every_2nd_step": {"subgoal_train_freq": 2},
+    "2_random_candidates": {"n_subgoal_candidates": 2},
 }
 
 

@@ -76,17 +76,18 @@ def test_suites_build_their_matrices():
 
 def test_pointmaze_suite_has_the_issue_budgets():
     """
-    Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle and issue 15's baselines RIS and GCSL x 3;
-    evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3; evaluation every 10k; stop once hardest-task success
+    Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL and issue 12's
+    cheaper step x 3; evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3; evaluation every 10k; stop once hardest-task success
     >= 0.8 twice).
     """
     suite = get_suite("pointmaze")
     cells = {(env, method): seeds for env, method, seeds in suite.cells()}
     assert cells[U_MAZE, "sac_her"] == cells[U_MAZE, "ve"] == (0, 1, 2, 3, 4)
-    for method in ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl"):
+    for method in ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl", "ve_subgoal_freq2"):
         assert cells[U_MAZE, method] == (0, 1, 2), method
     specs = {(spec.env, spec.method, spec.seed): spec for spec in build_matrix(suite)}
-    assert len(specs) == 5 + 5 + 5 * 3 + 3 * (3 + 3)
+    assert len(specs) == 5 + 5 + 6 * 3 + 3 * (3 + 3)
+    assert specs[U_MAZE, "ve_subgoal_freq2", 0].hyperparams["subgoal_train_freq"] == 2
     u = specs[U_MAZE, "ve", 4]
     assert (u.timesteps, u.eval_freq, u.stop_rule) == (40_000, 5_000, None)
     for maze in ("S", "W", "Pi"):
@@ -246,7 +247,7 @@ def test_smoke_suite_runs_and_resumes(tmp_path, capsys):
 
 
 def test_methods_list():
-    """The methods of issues 5, 11, 13 and 15 exist, and each names a shipped hyperparameter file."""
+    """The methods of issues 5, 11, 12, 13 and 15 exist, and each names a shipped hyperparameter file."""
     assert set(METHODS) == {
         "sac_her",
         "ve",
@@ -262,6 +263,7 @@ def test_methods_list():
         "ve_hindsight",
         "ve_action_repeat4",
         "ve_v01",
+        "ve_subgoal_freq2",
     }
     for method in METHODS.values():
         assert load_hyperparams(method.algo, U_MAZE)["policy"] == "MultiInputPolicy", method.name

@@ -228,6 +228,38 @@ def test_subgoal_batch_size_trains_pi_h_on_a_subset_and_imitation_on_all_rows(mo
     assert seen == {"subgoal_rows": 8, "sources_rows": 8, "kl_rows": 32}
 
 
+def test_subgoal_train_freq_trains_pi_h_every_nth_step_and_imitation_every_step(monkeypatch):
+    """subgoal_train_freq=2: pi^h's loss and optimizer run on every second gradient step; the KL term on every step."""
+    model = small_vesac(subgoal_train_freq=2)
+    model.learn(100)
+    calls = {"subgoal_loss": 0, "kl": 0}
+    loss_fn, kl_fn = model._subgoal_loss, model._imitation_kl
+
+    def spy_loss(*args):
+        calls["subgoal_loss"] += 1
+        return loss_fn(*args)
+
+    def spy_kl(*args):
+        calls["kl"] += 1
+        return kl_fn(*args)
+
+    monkeypatch.setattr(model, "_subgoal_loss", spy_loss)
+    monkeypatch.setattr(model, "_imitation_kl", spy_kl)
+    before = [p.detach().clone() for p in model.subgoal_net.parameters()]
+    start = model._n_updates
+    model.train(gradient_steps=6, batch_size=32)
+    assert calls == {"subgoal_loss": 3, "kl": 6}
+    assert model._n_updates == start + 6
+    assert any(not th.equal(a, b) for a, b in zip(before, model.subgoal_net.parameters(), strict=True))
+    # an odd update does not train pi^h: it stays as it is
+    model._n_updates = 2 * model._n_updates + 1
+    before = [p.detach().clone() for p in model.subgoal_net.parameters()]
+    model.train(gradient_steps=1, batch_size=32)
+    assert all(th.equal(a, b) for a, b in zip(before, model.subgoal_net.parameters(), strict=True))
+    with pytest.raises(ValueError, match="subgoal_train_freq must be >= 1"):
+        small_vesac(subgoal_train_freq=0)
+
+
 def test_hindsight_objective_regresses_on_path_midpoints_without_values(monkeypatch):
     """
     subgoal_objective="hindsight": the loss is -mean log pi^h(midpoint | s, g) over the actual rows, with the buffer's

@@ -72,6 +72,12 @@ METHODS: dict[str, Method] = {
             "VESAC imitating the maze's oracle subgoals (paper Fig. 7): the upper bound of the planner",
         ),
         Method("ris", "ris", {}, "RIS (Chane-Sane et al., 2021) as a VESAC preset (ris.yml)"),
+        Method(
+            "ve_subgoal_freq2",
+            "vesac",
+            {"subgoal_train_freq": 2},
+            "VESAC training pi^h on every second gradient step (subgoal_train_freq=2): the step cost of issue 12",
+        ),
         # the planner's switches, each set back from VESAC's default (the planner suites)
         Method(
             "ve_random_candidates",
@@ -237,6 +243,8 @@ class Suite:
 
 _POINT_MAZES = tuple(f"sb3_ve/PointMaze-{maze}-v0" for maze in ("U", "S", "W", "Pi"))
 _ALL_METHODS = ("sac_her", "ve", "ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl")
+#: the U maze of ``pointmaze`` also runs the cheaper VESAC step of issue 12 (time to solve in wall-clock)
+_U_METHODS = (*_ALL_METHODS, "ve_subgoal_freq2")
 _U = "sb3_ve/PointMaze-U-v0"
 #: the planner suites' methods: VESAC, each planner switch set back, the oracle's upper bound, SAC + HER
 _PLANNER_METHODS = (
@@ -285,11 +293,11 @@ SUITES: dict[str, Suite] = {
             eval_freqs={_U: 5_000},
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
-            env_methods={_U: _ALL_METHODS},
+            env_methods={_U: _U_METHODS},
             method_seeds={_U: {"sac_her": (0, 1, 2, 3, 4), "ve": (0, 1, 2, 3, 4)}},
             stop_when={env: HARDEST_SOLVED for env in _POINT_MAZES[1:]},
             version=2,
-            ratios=_RATIOS,
+            ratios=(*_RATIOS, ("ve_subgoal_freq2", "sac_her"), ("ve_subgoal_freq2", "ve")),
         ),
         Suite(
             "stitch-u",

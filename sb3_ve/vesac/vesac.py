@@ -165,6 +165,10 @@ class VESAC(SAC):
         candidates' value evaluations independent of the batch size; with "normalized" weights about a
         fifth of these rows carry the update (median effective sample size 7 of 32 on the point-mass U maze),
         against 1-2 rows of the authors' softmax over a whole batch
+    :param subgoal_train_freq: pi^h is trained on every ``subgoal_train_freq``-th gradient step (1: every step,
+        as the paper); on the other steps it only proposes the KL term's subgoals. The candidates' value
+        evaluations are the largest extra cost of a VESAC step, so 2 halves it, at the price of half as many
+        pi^h updates per env step (issue 12)
     :param subgoal_temperature: lambda of the AWR weights; None takes the weighting's default
         (:data:`DEFAULT_SUBGOAL_TEMPERATURES`: 0.1 for "softmax" and "exp", 1 for "normalized")
     :param subgoal_weighting: "softmax" (softmax(adv / lambda) over the rows, summing to 1, as the
@@ -252,6 +256,7 @@ class VESAC(SAC):
         subgoal_candidates: str = "trajectory",
         n_subgoal_candidates: int = 4,
         subgoal_batch_size: int | None = 32,
+        subgoal_train_freq: int = 1,
         subgoal_temperature: float | None = None,
         subgoal_weighting: str = "normalized",
         subgoal_baseline: str = "direct",
@@ -306,6 +311,8 @@ class VESAC(SAC):
             )
         if subgoal_batch_size is not None and subgoal_batch_size < 1:
             raise ValueError(f"subgoal_batch_size must be >= 1 row (or None: the whole batch), got {subgoal_batch_size}.")
+        if subgoal_train_freq < 1:
+            raise ValueError(f"subgoal_train_freq must be >= 1 (pi^h trains every n-th step), got {subgoal_train_freq}.")
         if subgoal_temperature is None:
             subgoal_temperature = DEFAULT_SUBGOAL_TEMPERATURES[subgoal_weighting]
         if imitation_coef < 0 or subgoal_temperature <= 0:
@@ -322,6 +329,7 @@ class VESAC(SAC):
         self.subgoal_candidates = subgoal_candidates
         self.n_subgoal_candidates = n_subgoal_candidates
         self.subgoal_batch_size = subgoal_batch_size
+        self.subgoal_train_freq = int(subgoal_train_freq)
         self.subgoal_temperature = float(subgoal_temperature)
         self.subgoal_weighting = subgoal_weighting
         self.subgoal_baseline = subgoal_baseline
@@ -499,27 +507,32 @@ class VESAC(SAC):
             self.critic.optimizer.step()
             logs["critic_loss"].append(critic_loss.item())
 
-            # --- 3. Subgoal network pi^h (self-supervised subgoal planning, Eq. 6-8), on `rows` of the batch.
-            # The KL term below uses pi^h's subgoals for every row, from the network before this update.
-            rows = self._subgoal_rows(batch_size)
-            if rows is None:
-                subgoal_mean, subgoal_log_std = self.subgoal_net(task)
-                plan_mean, plan_log_std = subgoal_mean.detach(), subgoal_log_std.detach()
-                rows_task, rows_sources = task, sources
-            else:
+            # --- 3. Subgoal network pi^h (self-supervised subgoal planning, Eq. 6-8), on `rows` of the batch, every
+            # `subgoal_train_freq`-th gradient step. The KL term below uses pi^h's subgoals for every row, from the
+            # network before this update.
+            if (self._n_updates + gradient_step) % self.subgoal_train_freq != 0:
                 with th.no_grad():
                     plan_mean, plan_log_std = self.subgoal_net(task)
-                rows_t = th.as_tensor(rows, device=self.device)
-                rows_task = TaskRepresentation(task.state[rows_t], task.goal[rows_t])
-                rows_sources = BatchSources(*(field[rows] for field in sources))
-                subgoal_mean, subgoal_log_std = self.subgoal_net(rows_task)
-            subgoal_loss, subgoal_stats = self._subgoal_loss(rows_task, subgoal_mean, subgoal_log_std, rows_sources)
-            self.subgoal_net.optimizer.zero_grad()
-            subgoal_loss.backward()
-            self.subgoal_net.optimizer.step()
-            logs["subgoal_loss"].append(subgoal_loss.item())
-            for key, value in subgoal_stats.items():
-                logs[f"subgoal_{key}"].append(value)
+            else:
+                rows = self._subgoal_rows(batch_size)
+                if rows is None:
+                    subgoal_mean, subgoal_log_std = self.subgoal_net(task)
+                    plan_mean, plan_log_std = subgoal_mean.detach(), subgoal_log_std.detach()
+                    rows_task, rows_sources = task, sources
+                else:  # one pass on the batch; only the rows' outputs reach the loss (the same gradient as a pass on them)
+                    batch_mean, batch_log_std = self.subgoal_net(task)
+                    plan_mean, plan_log_std = batch_mean.detach(), batch_log_std.detach()
+                    rows_t = th.as_tensor(rows, device=self.device)
+                    rows_task = TaskRepresentation(task.state[rows_t], task.goal[rows_t])
+                    rows_sources = BatchSources(*(field[rows] for field in sources))
+                    subgoal_mean, subgoal_log_std = batch_mean[rows_t], batch_log_std[rows_t]
+                subgoal_loss, subgoal_stats = self._subgoal_loss(rows_task, subgoal_mean, subgoal_log_std, rows_sources)
+                self.subgoal_net.optimizer.zero_grad()
+                subgoal_loss.backward()
+                self.subgoal_net.optimizer.step()
+                logs["subgoal_loss"].append(subgoal_loss.item())
+                for key, value in subgoal_stats.items():
+                    logs[f"subgoal_{key}"].append(value)
 
             # --- 4. Actor (policy improvement with subgoal-conditioned imitation, Eq. 9)
             min_q_pi = th.min(th.cat(self.critic(task, actions_pi), dim=1), dim=1, keepdim=True)[0]
