@@ -4,9 +4,9 @@ Where the subgoal planner's error comes from (issue 11): the critic's distances,
 Usage::
 
     python benchmarks/planner_bottleneck.py MODEL.zip [MODEL.zip ...] [--candidates 100] [--states 30]
-                                            [--out FILE.json]
+                                            [--out FILE.json] [--models-note TEXT]
 
-For each saved VESAC model (e.g. RL Zoo checkpoints ``rl_model_<steps>_steps.zip`` of one run) and for the
+For each saved VESAC model (e.g. RL Zoo checkpoints of one run; a row records the model's env steps) and for the
 hardest and the random tasks of its point-mass maze, the script takes the first observation of ``--states``
 evaluation episodes (seeds 0, 1, ...) and measures the squared xy error to the oracle subgoal (the midpoint
 of the shortest path, App. D.1) of
@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import re
 import shlex
 import sys
 from pathlib import Path
@@ -101,12 +100,6 @@ def planner_errors(model: VESAC, env_id: str, n_states: int, n_candidates: int, 
     }
 
 
-def checkpoint_steps(path: Path) -> int | None:
-    """Env steps of an RL Zoo checkpoint name (``rl_model_10000_steps.zip``), else None."""
-    match = re.search(r"_(\d+)_steps\.zip$", path.name)
-    return int(match.group(1)) if match else None
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("models", nargs="+", type=Path, help="saved VESAC models (.zip)")
@@ -114,6 +107,7 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, default=100, help="uniform candidate subgoals per state")
     parser.add_argument("--states", type=int, default=30, help="evaluation episodes (first states) per task")
     parser.add_argument("--out", type=Path, default=None, help="JSON file of the rows")
+    parser.add_argument("--models-note", default="", help="how the models were made (kept in the result file)")
     args = parser.parse_args()
     th.set_num_threads(1)
     missing = [str(path) for path in args.models if not path.is_file()]
@@ -125,7 +119,7 @@ def main() -> None:
         tasks = {"hardest": f"sb3_ve/PointMaze-{args.maze}-Hardest-v0", "random": f"sb3_ve/PointMaze-{args.maze}-v0"}
         for task, env_id in tasks.items():
             errors = planner_errors(model, env_id, args.states, args.candidates)
-            rows.append({"model": str(path), "timesteps": checkpoint_steps(path), "task": task, **errors})
+            rows.append({"model": str(path), "timesteps": int(model.num_timesteps), "task": task, **errors})
             print(
                 f"{path}  {task:7s}  planned {errors['planned']:.3f}  midpoint {errors['midpoint']:.3f}  "
                 f"best of {args.candidates} (learned cost) {errors['best_learned_cost']:.3f}  "
@@ -142,6 +136,7 @@ def main() -> None:
             "python": platform.python_version(),
             "candidates": args.candidates,
             "states": args.states,
+            "models_note": args.models_note,
         }
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({**meta, "rows": rows}, indent=1) + "\n")

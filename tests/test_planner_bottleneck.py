@@ -24,16 +24,17 @@ SPEC.loader.exec_module(bottleneck)
 
 @pytest.fixture(scope="module")
 def saved_model(tmp_path_factory) -> Path:
-    """An untrained VESAC of the U maze, saved as an RL Zoo checkpoint name."""
+    """A VESAC of the U maze after 300 env steps (no update yet), saved."""
     model = VESAC(
         "MultiInputPolicy",
         "sb3_ve/PointMaze-U-v0",
         policy_kwargs=dict(net_arch=[16, 16]),
         subgoal_net_arch=[16, 16],
-        learning_starts=0,
+        learning_starts=1000,
         seed=0,
     )
-    path = tmp_path_factory.mktemp("models") / "rl_model_5000_steps.zip"
+    model.learn(300)
+    path = tmp_path_factory.mktemp("models") / "vesac.zip"
     model.save(path)
     return path
 
@@ -53,16 +54,17 @@ def test_errors_are_the_oracle_errors_of_the_planned_midpoint_and_best_candidate
     assert errors["best_learned_cost"] >= 0 and np.isfinite(errors["direct_distance"])
 
 
-def test_result_file_names_command_commit_and_checkpoint_steps(saved_model, tmp_path, monkeypatch):
-    """main writes one row per model and task, with the checkpoint's steps, the command and the commit."""
+def test_result_file_names_command_commit_and_model_steps(saved_model, tmp_path, monkeypatch):
+    """main writes one row per model and task, with the model's env steps, the command and the commit."""
     out = tmp_path / "bottleneck.json"
     argv = ["planner_bottleneck.py", str(saved_model), "--states", "3", "--candidates", "10", "--out", str(out)]
+    argv += ["--models-note", "x"]
     monkeypatch.setattr(sys, "argv", argv)
     monkeypatch.setattr(sys, "orig_argv", [sys.executable, *argv], raising=False)
     bottleneck.main()
     result = json.loads(out.read_text())
-    assert "planner_bottleneck.py" in result["command"] and result["commit"]
-    assert [(row["task"], row["timesteps"]) for row in result["rows"]] == [("hardest", 5000), ("random", 5000)]
+    assert "planner_bottleneck.py" in result["command"] and result["commit"] and result["models_note"] == "x"
+    assert [(row["task"], row["timesteps"]) for row in result["rows"]] == [("hardest", 300), ("random", 300)]
     assert th.get_num_threads() == 1
     monkeypatch.setattr(sys, "argv", ["planner_bottleneck.py", str(tmp_path / "missing.zip")])
     with pytest.raises(SystemExit):
