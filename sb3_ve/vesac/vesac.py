@@ -514,18 +514,16 @@ class VESAC(SAC):
                 with th.no_grad():
                     plan_mean, plan_log_std = self.subgoal_net(task)
             else:
+                # one pass on the batch; only the rows' outputs reach the loss (the gradient of a pass on the rows)
+                subgoal_mean, subgoal_log_std = self.subgoal_net(task)
+                plan_mean, plan_log_std = subgoal_mean.detach(), subgoal_log_std.detach()
+                rows_task, rows_sources = task, sources
                 rows = self._subgoal_rows(batch_size)
-                if rows is None:
-                    subgoal_mean, subgoal_log_std = self.subgoal_net(task)
-                    plan_mean, plan_log_std = subgoal_mean.detach(), subgoal_log_std.detach()
-                    rows_task, rows_sources = task, sources
-                else:  # one pass on the batch; only the rows' outputs reach the loss (the same gradient as a pass on them)
-                    batch_mean, batch_log_std = self.subgoal_net(task)
-                    plan_mean, plan_log_std = batch_mean.detach(), batch_log_std.detach()
+                if rows is not None:
                     rows_t = th.as_tensor(rows, device=self.device)
                     rows_task = TaskRepresentation(task.state[rows_t], task.goal[rows_t])
                     rows_sources = BatchSources(*(field[rows] for field in sources))
-                    subgoal_mean, subgoal_log_std = batch_mean[rows_t], batch_log_std[rows_t]
+                    subgoal_mean, subgoal_log_std = subgoal_mean[rows_t], subgoal_log_std[rows_t]
                 subgoal_loss, subgoal_stats = self._subgoal_loss(rows_task, subgoal_mean, subgoal_log_std, rows_sources)
                 self.subgoal_net.optimizer.zero_grad()
                 subgoal_loss.backward()
