@@ -16,9 +16,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import platform
-import shlex
-import sys
 import time
 
 import gymnasium as gym
@@ -29,7 +26,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VirtualExperienceReplayBuffer
-from sb3_ve.benchmark.runner import git_info
+from sb3_ve.benchmark.runner import result_file_header
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)
@@ -104,13 +101,9 @@ def main() -> None:
             )
     if args.out:
         with open(args.out, "w") as file:
-            info = {
-                "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
-                "git": git_info(),
-                "torch": th.__version__,
-                "python": platform.python_version(),
-                "timing": "median (HER, SAC step) and mean (VE, includes the amortized flow training), one torch thread",
-            }
+            info = result_file_header(
+                timing="median (HER, SAC step) and mean (VE, includes the amortized flow training), one torch thread"
+            )
             json.dump({**info, "rows": rows}, file, indent=2)
 
 

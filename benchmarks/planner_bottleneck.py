@@ -28,9 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
-import shlex
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +37,7 @@ import torch as th
 
 import sb3_ve  # noqa: F401  (registers the envs)
 from sb3_ve import VESAC
-from sb3_ve.benchmark.runner import git_info
+from sb3_ve.benchmark.runner import result_file_header
 
 
 def first_observations(env: gym.Env, n: int) -> dict[str, np.ndarray]:
@@ -127,17 +124,7 @@ def main() -> None:
                 flush=True,
             )
     if args.out:
-        git = git_info(Path(__file__).resolve().parents[1])
-        meta = {
-            "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
-            "commit": (git or {}).get("commit"),
-            "dirty": (git or {}).get("dirty"),
-            "torch": th.__version__,
-            "python": platform.python_version(),
-            "candidates": args.candidates,
-            "states": args.states,
-            "models_note": args.models_note,
-        }
+        meta = result_file_header(candidates=args.candidates, states=args.states, models_note=args.models_note)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({**meta, "rows": rows}, indent=1) + "\n")
 

@@ -25,12 +25,8 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import platform
-import shlex
-import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -41,7 +37,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VESAC
-from sb3_ve.benchmark.runner import git_info
+from sb3_ve.benchmark.runner import result_file_header
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)
@@ -186,19 +182,13 @@ def main() -> None:
                 flush=True,
             )
     if args.out:
-        git = git_info(Path(__file__).resolve().parents[1])
-        meta = {
-            "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
-            "commit": (git or {}).get("commit"),
-            "dirty": (git or {}).get("dirty"),
-            "torch": th.__version__,
-            "python": platform.python_version(),
-            "device": args.device,
-            "net_arch": args.net_arch,
-            "steps": args.steps,
-            "rounds": args.rounds,
-            "timing": "minimum over interleaved rounds, one torch thread",
-        }
+        meta = result_file_header(
+            device=args.device,
+            net_arch=args.net_arch,
+            steps=args.steps,
+            rounds=args.rounds,
+            timing="minimum over interleaved rounds, one torch thread",
+        )
         with open(args.out, "w") as file:
             json.dump({**meta, "rows": results}, file, indent=2)
 

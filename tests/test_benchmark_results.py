@@ -273,3 +273,21 @@ def test_runs_being_added_do_not_mark_the_code_dirty(tmp_path):
     (repo / "notes.py").unlink()
     (repo / "code.py").write_text("x = 2\n")
     assert git_info(repo)["dirty"] is True
+
+
+@needs_git
+def test_result_file_header_names_command_commit_and_versions(monkeypatch):
+    """Every benchmark script's result file starts with its command, this checkout's commit, torch and Python."""
+    import platform
+    import sys
+
+    import torch as th
+
+    from sb3_ve.benchmark.runner import git_info, result_file_header
+
+    monkeypatch.setattr(sys, "orig_argv", ["python", "benchmarks/update_speed.py", "--out", "x y.json"], raising=False)
+    header = result_file_header(steps=20, timing="fastest round")
+    assert header["command"] == "python benchmarks/update_speed.py --out 'x y.json'"
+    assert {key: header[key] for key in ("commit", "dirty")} == git_info()
+    assert header["torch"].startswith(th.__version__.split("+")[0]) and header["python"] == platform.python_version()
+    assert (header["steps"], header["timing"]) == (20, "fastest round")

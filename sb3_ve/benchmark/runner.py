@@ -341,6 +341,25 @@ def git_info(path: str | Path | None = None) -> dict[str, Any] | None:
     return {"commit": commit, "dirty": bool(changes)}
 
 
+def result_file_header(**fields: Any) -> dict[str, Any]:
+    """
+    What every benchmark result file starts with: the command that wrote it, the commit and whether the
+    tree was dirty (:func:`git_info`), the torch and Python versions, then ``fields``.
+
+    :param fields: the script's own settings (timing rule, sizes, ...)
+    :return: the header, to be written before the file's rows
+    """
+    git = git_info() or {}
+    return {
+        "command": shlex.join(getattr(sys, "orig_argv", sys.argv)),
+        "commit": git.get("commit"),
+        "dirty": git.get("dirty"),
+        "torch": metadata.version("torch"),
+        "python": platform.python_version(),
+        **fields,
+    }
+
+
 def versions() -> dict[str, Any]:
     """Python, platform, the relevant package versions and the git commit of the package's working tree."""
     packages = [
