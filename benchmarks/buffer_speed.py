@@ -100,10 +100,10 @@ def main() -> None:
                 flush=True,
             )
     if args.out:
+        info = result_file_header(  # before the file is opened: the commit's state, not the truncated file's
+            timing="median (HER, SAC step) and mean (VE, includes the amortized flow training), one torch thread"
+        )
         with open(args.out, "w") as file:
-            info = result_file_header(
-                timing="median (HER, SAC step) and mean (VE, includes the amortized flow training), one torch thread"
-            )
             json.dump({**info, "rows": rows}, file, indent=2)
 
 

@@ -257,16 +257,19 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
 
 @needs_git
 def test_runs_being_added_do_not_mark_the_code_dirty(tmp_path):
-    """A suite's untracked runs under benchmarks/results/ leave 'dirty' False; code changes and other files set it."""
+    """A suite's new runs and its updated meta.json under benchmarks/results/ leave 'dirty' False; code changes set it."""
     from sb3_ve.benchmark.runner import git_info
 
     repo = tmp_path / "repo"
     (repo / "benchmarks" / "results" / "pointmaze" / "runs").mkdir(parents=True)
     (repo / "code.py").write_text("x = 1\n")
+    meta = repo / "benchmarks" / "results" / "pointmaze" / "meta.json"
+    meta.write_text("{}")
     _git(repo, "init", "-q")
-    _git(repo, "add", "code.py")
+    _git(repo, "add", "code.py", str(meta))
     _git(repo, "commit", "-qm", "code")
     (repo / "benchmarks" / "results" / "pointmaze" / "runs" / "result.json").write_text("{}")
+    meta.write_text('{"runs": {}}')
     assert git_info(repo) == {"commit": _git(repo, "rev-parse", "HEAD").strip(), "dirty": False}
     (repo / "notes.py").write_text("y = 2\n")
     assert git_info(repo)["dirty"] is True  # an untracked file elsewhere may be code

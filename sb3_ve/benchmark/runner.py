@@ -320,8 +320,8 @@ def git_info(path: str | Path | None = None) -> dict[str, Any] | None:
     """
     The git commit of a working tree and whether it had uncommitted changes.
 
-    Untracked files under :data:`RESULTS_DIR` do not count as changes: they are the runs a suite is
-    adding (committed after they finish), not changes to the code that produces them.
+    Changes under :data:`RESULTS_DIR` (new and modified files) do not count: they are the runs a suite is
+    adding and its ``meta.json`` (committed after they finish), not changes to the code that produces them.
 
     :param path: a folder of the working tree (default: the repository of this package)
     :return: ``{"commit", "dirty"}``, or None outside a git working tree
@@ -337,7 +337,7 @@ def git_info(path: str | Path | None = None) -> dict[str, Any] | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     results = Path(RESULTS_DIR).as_posix() + "/"
-    changes = [line for line in status.splitlines() if line and not (line.startswith("?? ") and line[3:].startswith(results))]
+    changes = [line for line in status.splitlines() if line and not line[3:].startswith(results)]
     return {"commit": commit, "dirty": bool(changes)}
 
 
