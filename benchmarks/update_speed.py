@@ -49,6 +49,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "subgoal_candidates": "random",
         "n_subgoal_candidates": 4,
         "subgoal_batch_size": None,
+        "subgoal_train_freq": 1,
         "n_subgoal_samples": 10,
         "subgoal_weighting": "softmax",
         "subgoal_baseline": "mean",
@@ -60,7 +61,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "64_density_candidates": {"replay_buffer_kwargs": {"n_candidates": 64}},
     "every_virtual_row_scored": {"replay_buffer_kwargs": {"density_scored_fraction": 1.0}},
     "hindsight_objective": {"subgoal_objective": "hindsight"},
-    "pi_h_every_2nd_step": {"subgoal_train_freq": 2},
+    "pi_h_every_step": {"subgoal_train_freq": 1},
     "2_random_candidates": {"n_subgoal_candidates": 2},
 }
 

@@ -136,6 +136,7 @@ def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, 
         subgoal_learning_rate=1e-2,
         subgoal_weighting=weighting,
         subgoal_baseline=baseline,
+        subgoal_train_freq=1,  # the start the ratios were measured from: pi^h trained on every step of learn(100)
     )
     model.learn(100)
     data, sources = model.replay_buffer.sample_with_sources(64)
@@ -208,7 +209,7 @@ def test_trajectory_candidates_are_the_buffer_states_plus_random_ones():
 
 def test_subgoal_batch_size_trains_pi_h_on_a_subset_and_imitation_on_all_rows(monkeypatch):
     """subgoal_batch_size rows feed the AWR loss; the KL term still takes subgoals for every row of the batch."""
-    model = small_vesac(subgoal_batch_size=8, n_subgoal_samples=2)
+    model = small_vesac(subgoal_batch_size=8, n_subgoal_samples=2, subgoal_train_freq=1)
     model.learn(100)
     seen = {}
     loss_fn, kl_fn = model._subgoal_loss, model._imitation_kl

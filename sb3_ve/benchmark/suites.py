@@ -76,7 +76,8 @@ METHODS: dict[str, Method] = {
             "ve_subgoal_freq2",
             "vesac",
             {"subgoal_train_freq": 2},
-            "VESAC training pi^h on every second gradient step (subgoal_train_freq=2): the step cost of issue 12",
+            "VESAC training pi^h on every second gradient step (subgoal_train_freq=2, VESAC's default since it was "
+            "measured here; the committed ve runs train it every step)",
         ),
         # the planner's switches, each set back from VESAC's default (the planner suites)
         Method(
@@ -114,6 +115,7 @@ METHODS: dict[str, Method] = {
                 "subgoal_candidates": "random",
                 "n_subgoal_candidates": 4,
                 "subgoal_batch_size": None,
+                "subgoal_train_freq": 1,
                 "subgoal_weighting": "softmax",
                 "subgoal_baseline": "mean",
                 "n_subgoal_samples": 10,

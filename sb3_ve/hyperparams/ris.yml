@@ -34,6 +34,7 @@ sb3_ve/PointMaze-U-v0: &point-xy
   subgoal_temperature: 0.1
   subgoal_baseline: mean              # RIS: advantage = cost of pi^h's mean - cost of the candidate
   subgoal_batch_size: null            # RIS: pi^h on the whole batch
+  subgoal_train_freq: 1               # RIS: pi^h on every gradient step
   subgoal_distribution: laplace
   subgoal_learning_rate: !!float 1e-4
   replay_buffer_class: VirtualExperienceReplayBuffer

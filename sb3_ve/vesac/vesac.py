@@ -166,9 +166,10 @@ class VESAC(SAC):
         fifth of these rows carry the update (median effective sample size 7 of 32 on the point-mass U maze),
         against 1-2 rows of the authors' softmax over a whole batch
     :param subgoal_train_freq: pi^h is trained on every ``subgoal_train_freq``-th gradient step (1: every step,
-        as the paper); on the other steps it only proposes the KL term's subgoals. The candidates' value
-        evaluations are the largest extra cost of a VESAC step, so 2 halves it, at the price of half as many
-        pi^h updates per env step (issue 12)
+        as the paper); on the other steps it only proposes the KL term's subgoals. The default 2 halves the cost
+        of the candidates' value evaluations, the largest extra cost of a VESAC step: a step ~13 % cheaper
+        at batch 256, and on the point-mass U maze no later in env steps to solve the hardest task (3 seeds,
+        the ``ve_subgoal_freq2`` cell of ``benchmarks/results/pointmaze``), see the docs' Method page
     :param subgoal_temperature: lambda of the AWR weights; None takes the weighting's default
         (:data:`DEFAULT_SUBGOAL_TEMPERATURES`: 0.1 for "softmax" and "exp", 1 for "normalized")
     :param subgoal_weighting: "softmax" (softmax(adv / lambda) over the rows, summing to 1, as the
@@ -256,7 +257,7 @@ class VESAC(SAC):
         subgoal_candidates: str = "trajectory",
         n_subgoal_candidates: int = 4,
         subgoal_batch_size: int | None = 32,
-        subgoal_train_freq: int = 1,
+        subgoal_train_freq: int = 2,
         subgoal_temperature: float | None = None,
         subgoal_weighting: str = "normalized",
         subgoal_baseline: str = "direct",
