@@ -167,7 +167,7 @@ class VESAC(SAC):
         against 1-2 rows of the authors' softmax over a whole batch
     :param subgoal_train_freq: pi^h is trained on every ``subgoal_train_freq``-th gradient step (1: every step,
         as the paper); on the other steps it only proposes the KL term's subgoals. The default 2 halves the cost
-        of the candidates' value evaluations, the largest extra cost of a VESAC step: a step ~13 % cheaper
+        of the candidates' value evaluations, the largest extra cost of a VESAC step: a step 13-19 % cheaper
         at batch 256, and on the point-mass U maze no later in env steps to solve the hardest task (3 seeds,
         the ``ve_subgoal_freq2`` cell of ``benchmarks/results/pointmaze``), see the docs' Method page
     :param subgoal_temperature: lambda of the AWR weights; None takes the weighting's default
