@@ -294,3 +294,26 @@ def test_result_file_header_names_command_commit_and_versions(monkeypatch):
     assert {key: header[key] for key in ("commit", "dirty")} == git_info()
     assert header["torch"].startswith(th.__version__.split("+")[0]) and header["python"] == platform.python_version()
     assert (header["steps"], header["timing"]) == (20, "fastest round")
+
+
+def test_a_setting_named_since_a_run_was_made_matches_the_value_it_had(tmp_path):
+    """
+    A committed run made before a file named one of SETTINGS_ADDED_LATER (RIS before ris.yml said subgoal_train_freq: 1)
+    is finished for a spec with that setting at its old value, and made with other settings for any other value.
+    """
+    import dataclasses
+
+    from sb3_ve.benchmark.runner import SETTINGS_ADDED_LATER, build_matrix, check_finished_run
+
+    suite = get_suite("pointmaze")
+    spec = next(s for s in build_matrix(suite, methods=["ris"], envs=["sb3_ve/PointMaze-U-v0"]) if s.seed == 0)
+    assert spec.hyperparams["subgoal_train_freq"] == SETTINGS_ADDED_LATER["subgoal_train_freq"] == 1
+    old = dataclasses.asdict(spec)
+    old["hyperparams"] = {key: value for key, value in old["hyperparams"].items() if key != "subgoal_train_freq"}
+    run = tmp_path / spec.key
+    run.mkdir(parents=True)
+    (run / "result.json").write_text(json.dumps({"spec": old}, default=str))
+    assert check_finished_run(tmp_path, spec)
+    changed = dataclasses.replace(spec, hyperparams={**spec.hyperparams, "subgoal_train_freq": 2})
+    with pytest.raises(ValueError, match=r"subgoal_train_freq: 1 there, 2 now"):
+        check_finished_run(tmp_path, changed)

@@ -503,6 +503,12 @@ def _difference(name: str, there: Any, now: Any) -> str:
     return f"{name}: {there!r} there, {now!r} now"
 
 
+#: hyperparameters that the shipped files name only since some runs were committed, with the value those runs had
+#: (the code's default then): a finished run whose recorded hyperparameters lack one of them was made with that value.
+#: ``subgoal_train_freq``: VESAC trained pi^h on every step (1) until its default became 2; ``ris.yml`` now says 1.
+SETTINGS_ADDED_LATER: dict[str, Any] = {"subgoal_train_freq": 1}
+
+
 def check_finished_run(suite_dir: Path, spec: RunSpec) -> bool:
     """
     Whether a run is finished (has its ``result.json``) with the settings of ``spec``.
@@ -520,6 +526,9 @@ def check_finished_run(suite_dir: Path, spec: RunSpec) -> bool:
     made = result.get("spec")
     if made is None:  # results of sb3-ve before the spec was recorded: compare what they have
         made = {**wanted, "timesteps": result.get("timesteps"), "suite_version": result.get("suite_version", 1)}
+    if isinstance(made.get("hyperparams"), dict) and isinstance(wanted.get("hyperparams"), dict):
+        then = {key: value for key, value in SETTINGS_ADDED_LATER.items() if key in wanted["hyperparams"]}
+        made = {**made, "hyperparams": {**then, **made["hyperparams"]}}
     differing = sorted(key for key in wanted if key != "suite" and made.get(key) != wanted[key])
     if differing:
         details = "; ".join(_difference(key, made.get(key), wanted[key]) for key in differing)
