@@ -38,6 +38,7 @@ import torch as th
 import sb3_ve  # noqa: F401  (registers the envs)
 from sb3_ve import VESAC
 from sb3_ve.benchmark.runner import result_file_header
+from sb3_ve.callbacks import midpoint_subgoal_error
 
 
 def first_observations(env: gym.Env, n: int) -> dict[str, np.ndarray]:
@@ -67,16 +68,13 @@ def planner_errors(model: VESAC, env_id: str, n_states: int, n_candidates: int, 
     rng = np.random.default_rng(seed)
     cells = np.asarray(grid.centers)[rng.integers(0, len(grid.free_cells), size=(n_states, n_candidates))]
     candidate_xy = cells + rng.uniform(-0.4, 0.4, size=cells.shape) * grid.cell_size  # inside the free cell
-    candidate_states = np.concatenate([oracle.goal_observation(candidate_xy), oracle.goal_state(candidate_xy)], axis=-1)
-
     obs_tensor, _ = model.policy.obs_to_tensor(obs)
     with th.no_grad():
         task = model.policy.represent(obs_tensor)
-        planned = model.policy.plan(obs_tensor)[0][:, 0].cpu().numpy()
-        candidates = th.as_tensor(candidate_states, dtype=th.float32, device=model.device)[:, :, None]
+        planned = model.subgoal_net(task)[0][:, 0].cpu().numpy()  # pi^h's mean (policy.plan, on this task)
+        candidates = th.as_tensor(oracle.state_at(candidate_xy), dtype=th.float32, device=model.device)[:, :, None]
         learned = model.subgoal_cost(task, candidates).cpu().numpy()  # (n, R)
         direct = model.distance(task).cpu().numpy()
-    planned_xy = planned[:, -2:]  # a subgoal state is [observation, achieved_goal]: its xy is the last two entries
     start_cells, goal_cells = grid.free_cell_index(start_xy), grid.free_cell_index(goal_xy)
     candidate_cells = grid.free_cell_index(candidate_xy)
     to_candidate = grid.distances[start_cells[:, None], candidate_cells]
@@ -89,8 +87,8 @@ def planner_errors(model: VESAC, env_id: str, n_states: int, n_candidates: int, 
         return float(np.mean((xy - oracle_xy) ** 2))
 
     return {
-        "planned": error(planned_xy),
-        "midpoint": error((start_xy + goal_xy) / 2),
+        "planned": oracle.subgoal_mse(planned, obs, obs["desired_goal"]),
+        "midpoint": midpoint_subgoal_error(oracle, obs),
         "best_learned_cost": error(candidate_xy[rows, learned.argmin(axis=1)]),
         "best_exact_cost": error(candidate_xy[rows, exact.argmin(axis=1)]),
         "direct_distance": float(direct.mean()),

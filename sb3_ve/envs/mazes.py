@@ -129,7 +129,10 @@ class MazeOracle:
         :param desired_goal: goals, shape (batch, goal_dim)
         :return: subgoal states ``[observation, achieved_goal]``, shape (batch, obs_dim + goal_dim)
         """
-        xy = self.subgoal_xy(observations, desired_goal)
+        return self.state_at(self.subgoal_xy(observations, desired_goal))
+
+    def state_at(self, xy: np.ndarray) -> np.ndarray:
+        """The state ``[goal_observation(xy), goal_state(xy)]`` of the agent at rest at ``xy`` (..., 2), (..., state dim)."""
         return np.concatenate([self.goal_observation(xy), self.goal_state(xy)], axis=-1)
 
     def subgoal_mse(
