@@ -80,16 +80,29 @@ def test_ratio_of_medians_with_censoring():
     spread = ratio_of_medians([10.0, 12.0, 14.0], [20.0, 30.0, 40.0])
     assert spread["ratio"] == pytest.approx(0.4) and spread["ci95"][0] <= 0.4 <= spread["ci95"][1]
     assert spread["ci95"][0] >= 10 / 40 and spread["ci95"][1] <= 14 / 20
+    # a censored time is only known to exceed its censoring point: each end takes it where it widens the interval
     slower = ratio_of_medians([None, None, None], [20.0] * 3, [40.0] * 3, [40.0] * 3)
-    assert slower["relation"] == ">" and slower["ratio"] == 2.0 and slower["ci95"] == [None, None]
+    assert slower["relation"] == ">" and slower["ratio"] == 2.0 and slower["ci95"] == [2.0, None]
     faster = ratio_of_medians([10.0] * 3, [None] * 3, [40.0] * 3, [40.0] * 3)
-    assert faster["relation"] == "<" and faster["ratio"] == 0.25 and faster["ci95"][0] == 0.0
+    assert faster["relation"] == "<" and faster["ratio"] == 0.25 and faster["ci95"] == [0.0, 0.25]
     neither = ratio_of_medians([None] * 3, [None] * 3, [40.0] * 3, [40.0] * 3)
     assert neither["relation"] is None and neither["ci95"] == [0.0, None]
     assert format_ratio(equal) == "0.50 [0.50, 0.50]"
-    assert format_ratio(slower) == "> 2.00 [inf, inf]"  # every resample: VE's median not reached
-    assert format_ratio(faster).startswith("< 0.25 [0.00, ")
+    assert format_ratio(slower) == "> 2.00 [2.00, inf]"
+    assert format_ratio(faster) == "< 0.25 [0.00, 0.25]"
     assert format_ratio(neither) == "n/a (neither reaches it)"
+    # one censored baseline seed (a baseline that never solves it): the upper end is the method's slowest
+    # resampled median over the censoring point, not the 0 of x / inf
+    one_seed = ratio_of_medians([10.0, 12.0, 14.0], [None], [40.0] * 3, [40.0])
+    assert one_seed["relation"] == "<" and one_seed["ratio"] == pytest.approx(0.3)
+    assert one_seed["ci95"] == [0.0, pytest.approx(14.0 / 40.0)]
+    # partly censored cells: the interval contains every ratio the censored seeds allow
+    mixed = ratio_of_medians([10.0, None, 30.0], [20.0, 25.0, None], [40.0] * 3, [40.0] * 3)
+    low, high = mixed["ci95"]
+    assert mixed["relation"] == "=" and mixed["ratio"] == pytest.approx(30.0 / 25.0)
+    assert low <= 10.0 / 40.0 and high is None  # the method's resampled median can be its censored seed
+    with pytest.raises(ValueError, match="one per seed"):
+        ratio_of_medians([10.0], [20.0], [40.0, 40.0], [40.0])
 
 
 def _run(method, seed, success, clock_per_step=0.01, stopped=None):

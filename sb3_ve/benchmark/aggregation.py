@@ -28,9 +28,14 @@ Over seeds (:func:`censored_median`), censored runs rank after every run that re
 Ratios (:func:`ratio_of_medians`, e.g. VE / SAC + HER): the ratio of the two medians, with a
 percentile-bootstrap interval over independent resamples of each method's seeds. If the method's
 median is not reached the ratio is reported as "> bound / baseline"; if the baseline's is not
-reached, "< method / bound"; if neither, it is undefined. Resamples in which the method's median is
-not reached count as +inf, those in which the baseline's is not reached as 0, and those with
-neither as both (0 for the lower end, +inf for the upper end): the interval is widened, never narrowed.
+reached, "< method / bound"; if neither, it is undefined. A censored seed's time is only known to
+exceed its censoring point, so each end of the interval takes it at the extreme that widens it: the
+lower end from resamples in which the method's censored seeds sit at their censoring points and the
+baseline's at +inf, the upper end from resamples in which the method's sit at +inf and the
+baseline's at their censoring points (without censoring points: +inf for both ends, and an
+undefined inf / inf as 0 for the lower end and +inf for the upper). The interval is widened, never
+narrowed: a censored baseline bounds the upper end by method / censoring point instead of
+collapsing it to 0.
 """
 
 from __future__ import annotations
@@ -115,6 +120,16 @@ def time_to_solve(evaluations: Mapping[str, Sequence[float]], metric: str, thres
 def _ranked(values: Sequence[float | None]) -> np.ndarray:
     """Values with "not reached" (None) as +inf: a censored run ranks after every run that reached."""
     return np.array([math.inf if value is None else float(value) for value in values], dtype=float)
+
+
+def _at_censoring_points(ranked: np.ndarray, censored_at: Sequence[float | None] | None) -> np.ndarray:
+    """Ranked values with each censored seed (+inf) at its censoring point where one is given (else +inf)."""
+    if censored_at is None:
+        return ranked
+    if len(censored_at) != ranked.size:
+        raise ValueError(f"Got {len(censored_at)} censoring points for {ranked.size} seeds: give one per seed.")
+    points = np.array([math.inf if point is None else float(point) for point in censored_at], dtype=float)
+    return np.where(np.isinf(ranked), points, ranked)
 
 
 def _median(data: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -207,14 +222,18 @@ def ratio_of_medians(
     else:
         ratio, relation = None, None
     rng = np.random.default_rng(seed)
-    ma = _median(a[rng.integers(0, a.size, size=(n_resamples, a.size))], axis=1)
-    mb = _median(b[rng.integers(0, b.size, size=(n_resamples, b.size))], axis=1)
+    index_a = rng.integers(0, a.size, size=(n_resamples, a.size))
+    index_b = rng.integers(0, b.size, size=(n_resamples, b.size))
+    # each resample's medians with the censored seeds at their censoring points (the least they can be)
+    # and at +inf (the most): the lower end of the ratio takes the method's least over the baseline's
+    # most, the upper end the method's most over the baseline's least
+    least_a, least_b = _at_censoring_points(a, censored_at), _at_censoring_points(b, baseline_censored_at)
     with np.errstate(invalid="ignore", divide="ignore"):
-        ratios = ma / mb  # inf / x = inf, x / inf = 0, inf / inf = nan
-    undefined = np.isnan(ratios)
+        lows = _median(least_a[index_a], axis=1) / _median(b[index_b], axis=1)  # x / inf = 0
+        highs = _median(a[index_a], axis=1) / _median(least_b[index_b], axis=1)  # inf / x = inf
     alpha = (1.0 - confidence) / 2.0
-    low = float(np.quantile(np.where(undefined, 0.0, ratios), alpha, method="lower"))
-    high = float(np.quantile(np.where(undefined, math.inf, ratios), 1.0 - alpha, method="higher"))
+    low = float(np.quantile(np.where(np.isnan(lows), 0.0, lows), alpha, method="lower"))  # inf / inf = nan
+    high = float(np.quantile(np.where(np.isnan(highs), math.inf, highs), 1.0 - alpha, method="higher"))
     return {
         "ratio": ratio,
         "relation": relation,
