@@ -23,7 +23,7 @@ from sb3_ve.benchmark import (
     time_to_solve,
     time_to_solve_ratio,
 )
-from sb3_ve.benchmark.report import seed_curves
+from sb3_ve.benchmark.plotting import seed_curves
 
 REPO = Path(__file__).resolve().parents[1]
 U_MAZE = "sb3_ve/PointMaze-U-v0"

@@ -10,7 +10,8 @@ Modules:
   folders (experiments vs committed results) and :func:`~sb3_ve.benchmark.runner.rebuild_suite`;
 * :mod:`sb3_ve.benchmark.aggregation`: metrics over seeds: final values with bootstrap intervals,
   time to solve with censoring, method / baseline ratios;
-* :mod:`sb3_ve.benchmark.report`: Markdown tables, the README's generated section, plots;
+* :mod:`sb3_ve.benchmark.report`: Markdown tables, the README's generated section, the status table;
+* :mod:`sb3_ve.benchmark.plotting`: learning curves with the time to solve, the subgoal error beside success;
 * ``python -m sb3_ve.benchmark`` (:mod:`sb3_ve.benchmark.__main__`): the command line.
 
 Each run is a separate process (``python -m sb3_ve.train``, one torch thread) with RL Zoo's loop, the
@@ -78,8 +79,8 @@ A suite folder holds:
   VE / SAC + HER, and VE / RIS, VE / GCSL and VE / ``ve_oracle`` in ``pointmaze`` and ``stitch-u``, VE / ``ve_v01`` in the
   ``planner-*`` suites; :mod:`sb3_ve.benchmark.aggregation`);
 * ``plots/<metric>.png``: learning curves with the time to solve next to them
-  (:func:`~sb3_ve.benchmark.report.plot_suite`), and ``plots/subgoal_mse.png`` where VESAC runs log the
-  planner's subgoal error to the oracle (beside success, :func:`~sb3_ve.benchmark.report.plot_subgoal_error`);
+  (:func:`~sb3_ve.benchmark.plotting.plot_suite`), and ``plots/subgoal_mse.png`` where VESAC runs log the
+  planner's subgoal error to the oracle (beside success, :func:`~sb3_ve.benchmark.plotting.plot_subgoal_error`);
 * ``meta.json``: every invocation that filled the folder (command, commit, runs launched), the
   settings, the package versions, and per run the commit and command that produced it.
 
@@ -110,6 +111,7 @@ from sb3_ve.benchmark.aggregation import (
     time_to_solve,
     time_to_solve_ratio,
 )
+from sb3_ve.benchmark.plotting import plot_subgoal_error, plot_suite
 from sb3_ve.benchmark.report import (
     RESULTS_BEGIN,
     RESULTS_END,
@@ -120,8 +122,6 @@ from sb3_ve.benchmark.report import (
     format_table,
     format_time_cell,
     load_aggregate,
-    plot_subgoal_error,
-    plot_suite,
     update_marked_section,
 )
 from sb3_ve.benchmark.runner import (

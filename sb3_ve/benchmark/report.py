@@ -1,6 +1,6 @@
 """
-Reports of aggregates: Markdown tables (``--table``), the README's generated section, and plots of the
-learning curves with the time to solve next to them.
+Reports of aggregates: Markdown tables (``--table``), the README's generated section and the status
+table (``--status``). The figures are in :mod:`sb3_ve.benchmark.plotting`.
 
 Which aggregates: :func:`find_aggregates` lists the committed suites (``benchmarks/results/<suite>/``)
 and the archived versions (``benchmarks/results/archive/<suite>-v<version>/``); tables label archived
@@ -10,7 +10,6 @@ ones as such, so an old suite version is never mistaken for the current one.
 from __future__ import annotations
 
 import json
-import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,16 +17,13 @@ from typing import Any
 import numpy as np
 
 from sb3_ve.benchmark.aggregation import TIME_UNITS, time_to_solve_ratio
-from sb3_ve.benchmark.suites import SUITES, Suite
+from sb3_ve.benchmark.suites import SUITES
 
 #: markers of the generated results section of a Markdown file (``--update-readme``)
 RESULTS_BEGIN, RESULTS_END = "<!-- benchmark-results:begin -->", "<!-- benchmark-results:end -->"
 #: how a censored time (not reached within the budget) is shown
 NOT_REACHED = "> budget"
 UNIT_LABELS = {"steps": "env steps", "train_time_s": "train s"}
-#: columns of ``evaluations.csv`` with the planner's subgoal error to the oracle midpoints (VESAC on mazes):
-#: pi^h's planned subgoals, and the straight-line midpoint (s + g) / 2 on the same states
-SUBGOAL_ERROR, MIDPOINT_ERROR = "subgoal_mse", "subgoal_mse_midpoint"
 
 
 # ---------------------------------------------------------------------------------------------- files
@@ -138,11 +134,13 @@ def format_ratio(ratio: Mapping[str, Any] | None, digits: int = 2) -> str:
     return f"{prefix}{ratio['ratio']:.{digits}f} {interval}"
 
 
-def _short(env: str) -> str:
+def short_env(env: str) -> str:
+    """The env id without the package prefix: ``sb3_ve/PointMaze-U-v0`` -> ``PointMaze-U-v0``."""
     return env.removeprefix("sb3_ve/")
 
 
-def _task(metric: str) -> str:
+def task_label(metric: str) -> str:
+    """The task of a success metric: ``success_cross_side`` -> ``cross-side``."""
     return metric.removeprefix("success_").replace("_", "-")
 
 
@@ -210,7 +208,7 @@ def final_rows(summary: Mapping[str, Any], digits: int = 2) -> tuple[list[str], 
     rows = []
     for env in sorted(results):
         for metric in summary["metrics"]:
-            cells = [_short(env), metric]
+            cells = [short_env(env), metric]
             for method in methods:
                 cell = results[env].get(method, {})
                 text = format_cell(cell.get(metric), digits)
@@ -263,7 +261,7 @@ def time_rows(
                     if all(cell == "n/a" for cell in cells):
                         continue
                     cells += [format_ratio(time_to_solve_ratio(summary, env, metric, threshold, a, b, unit)) for a, b in pairs]
-                    rows.append([_short(env), f"{_task(metric)} >= {key}", UNIT_LABELS[unit], *cells])
+                    rows.append([short_env(env), f"{task_label(metric)} >= {key}", UNIT_LABELS[unit], *cells])
     return ["env", "success", "unit", *methods, *(f"{a} / {b}" for a, b in pairs)], rows
 
 
@@ -337,7 +335,7 @@ def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
         estimate = "-" if not cell["estimated_from"] else f"{cell['missing_s'] / 3600:.1f} h ({cell['estimated_from']})"
         rows.append(
             [
-                _short(cell["env"]),
+                short_env(cell["env"]),
                 cell["method"],
                 format_amount(float(cell["timesteps"]), "steps"),
                 " ".join(map(str, cell["finished"])) or "-",
@@ -373,204 +371,3 @@ def update_marked_section(path: str | Path, text: str) -> None:
     head, rest = content.split(RESULTS_BEGIN)
     _, tail = rest.split(RESULTS_END)
     path.write_text(f"{head}{RESULTS_BEGIN}\n{text.strip()}\n{RESULTS_END}{tail}")
-
-
-# ---------------------------------------------------------------------------------------------- plots
-def seed_curves(runs: Sequence[Mapping[str, Any]], metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """
-    The seeds' curves of a metric on the union of their evaluation steps.
-
-    Each seed's value at a step is its last evaluation at or before it; after a seed's last
-    evaluation the value is kept when it stopped early (its last evaluation is final) and NaN otherwise.
-
-    :param runs: results with ``"evaluations"`` (column -> values) and ``"stopped_early"``
-    :param metric: the column
-    :return: steps (T,), values (n_seeds, T)
-    """
-    curves = [run["evaluations"] for run in runs if metric in run.get("evaluations", {})]
-    stopped = [bool(run.get("stopped_early")) for run in runs if metric in run.get("evaluations", {})]
-    if not curves:
-        return np.zeros(0), np.zeros((0, 0))
-    steps = np.array(sorted({float(t) for curve in curves for t in curve["timesteps"]}))
-    values = np.full((len(curves), len(steps)), np.nan)
-    for row, (curve, stop) in enumerate(zip(curves, stopped, strict=True)):
-        own = np.asarray(curve["timesteps"], dtype=float)
-        index = np.searchsorted(own, steps, side="right") - 1
-        inside = (index >= 0) & ((steps <= own[-1]) | stop)
-        values[row, inside] = np.asarray(curve[metric], dtype=float)[index[inside]]
-    return steps, values
-
-
-def _time_panel(
-    ax: Any, cells: Mapping[str, Any], methods: Sequence[str], colors: Mapping[str, str], unit: str, limit: float
-) -> None:
-    """Median (marker) and interval (line) per method and threshold; censored: a '>' marker at the budget."""
-    labels = []
-    y = 0
-    for method in methods:
-        for key, cell in sorted(cells.get(method, {}).items()):
-            stat = cell.get(unit)
-            if stat is None:
-                continue
-            low, high = stat["ci95"]
-            low_x = limit if low is None else low
-            high_x = limit if high is None else high
-            ax.plot([low_x, high_x], [y, y], color=colors[method], linewidth=2, alpha=0.6)
-            if stat["median"] is None:
-                ax.plot([limit], [y], marker=">", color=colors[method], markersize=9, linestyle="none")
-            else:
-                ax.plot([stat["median"]], [y], marker="o", color=colors[method], markersize=7, linestyle="none")
-            labels.append(f"{method} >= {key} ({stat['n_reached']}/{stat['n_seeds']})")
-            y += 1
-    ax.set_yticks(range(len(labels)))
-    ax.set_yticklabels(labels, fontsize="small")
-    ax.set_ylim(-0.7, max(len(labels), 1) - 0.3)
-    ax.set_xlim(0, limit * 1.04 if limit > 0 else 1)
-    ax.axvline(limit, color="0.5", linestyle=":", linewidth=1)
-    ax.set_xlabel(("env steps" if unit == "steps" else "training s, no evaluation") + " ('>': not reached)")
-    ax.grid(alpha=0.3, axis="x")
-
-
-def _mean_curve(ax: Any, runs: Sequence[Mapping[str, Any]], metric: str, color: str, label: str, **style: Any) -> None:
-    """Mean over the runs' seeds of a metric with a band of +- one standard deviation (nothing if no run has it)."""
-    steps, values = seed_curves(runs, metric)
-    if steps.size == 0:
-        return
-    with warnings.catch_warnings():  # all-NaN columns: "mean of empty slice"
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
-    ax.plot(
-        steps,
-        mean,
-        color=color,
-        marker="o",
-        markersize=3,
-        label=f"{label} ({len(values)} seed{'s' if len(values) > 1 else ''})",
-        **style,
-    )
-    ax.fill_between(steps, mean - std, mean + std, color=color, alpha=0.2, linewidth=0)
-
-
-def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: str | Path | None = None) -> Any | None:
-    """
-    The planner's subgoal error beside success (issue 11): a row per env with the squared xy error of
-    pi^h's planned subgoals to the oracle's (``subgoal_mse``) of every method that logs it, the error of
-    the straight-line midpoint (s + g) / 2 on the same evaluation states (``subgoal_mse_midpoint``,
-    dashed), and next to it the same methods' success curves (``success_hardest``, else the suite's first
-    success metric). Means over seeds with a band of +- one standard deviation.
-
-    :param suite: the suite
-    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
-    :param out: folder of the PNG (``subgoal_mse.png``); None: do not save
-    :return: the matplotlib figure, or None when no run logs ``subgoal_mse``
-    """
-    from matplotlib.figure import Figure
-
-    planned = [run for run in results if SUBGOAL_ERROR in run.get("evaluations", {})]
-    if not planned:
-        return None
-    success = [metric for metric in suite.metrics if metric.startswith("success_")]
-    success_metric = "success_hardest" if "success_hardest" in success else (success[0] if success else None)
-    envs = sorted({run["env"] for run in planned})
-    methods = sorted({run["method"] for run in planned})
-    colors = {method: f"C{i % 10}" for i, method in enumerate(sorted({run["method"] for run in results}))}
-    n_cols = 2 if success_metric else 1
-    fig = Figure(figsize=(5.6 * n_cols, 3.8 * len(envs)))
-    axes = fig.subplots(len(envs), n_cols, squeeze=False)
-    for row, env in enumerate(envs):
-        runs = [run for run in planned if run["env"] == env]
-        budget = float(max(run["timesteps"] for run in runs))
-        ax = axes[row, 0]
-        for method in methods:
-            own = [run for run in runs if run["method"] == method]
-            _mean_curve(ax, own, SUBGOAL_ERROR, colors[method], f"{method}: planned")
-            _mean_curve(ax, own, MIDPOINT_ERROR, colors[method], f"{method}: (s + g) / 2", linestyle="--", alpha=0.7)
-            if success_metric:
-                _mean_curve(axes[row, 1], own, success_metric, colors[method], method)
-        ax.set_title(f"{_short(env)}: subgoal error to the oracle")
-        ax.set_ylabel("squared xy error")
-        ax.set_ylim(bottom=0)
-        if success_metric:
-            axes[row, 1].set_title(f"{_short(env)}: {success_metric}")
-            axes[row, 1].set_ylim(-0.02, 1.02)
-        for ax in axes[row]:
-            ax.set_xlabel("environment steps")
-            ax.set_xlim(0, budget * 1.04)
-            ax.grid(alpha=0.3)
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize="small")
-    fig.suptitle(f"{suite.name} (v{suite.version}): planned subgoals against the oracle's, beside success")
-    fig.tight_layout()
-    if out is not None:
-        Path(out).mkdir(parents=True, exist_ok=True)
-        fig.savefig(Path(out) / f"{SUBGOAL_ERROR}.png", dpi=100)
-    return fig
-
-
-def plot_suite(
-    suite: Suite, results: Sequence[Mapping[str, Any]], summary: Mapping[str, Any], out: str | Path | None = None
-) -> list[Any]:
-    """
-    One figure per metric of the suite: a row per env with the learning curves (mean over seeds with
-    a band of +- one standard deviation; runs stopped early keep their last value) and, for success
-    metrics, the time to solve next to them, in env steps (same axis as the curves) and in training
-    seconds without evaluation (median and 95 % interval per method and threshold); and, when runs log
-    the planner's subgoal error, :func:`plot_subgoal_error`'s figure last.
-
-    :param suite: the suite
-    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
-    :param summary: their aggregate (:func:`~sb3_ve.benchmark.aggregation.aggregate`)
-    :param out: folder of the PNGs (``<metric>.png``, ``subgoal_mse.png``); None: do not save
-    :return: the matplotlib figures
-    """
-    from matplotlib.figure import Figure
-
-    envs = sorted({run["env"] for run in results})
-    methods = sorted({run["method"] for run in results})
-    colors = {method: f"C{i % 10}" for i, method in enumerate(methods)}
-    times = summary.get("time_to_solve", {}).get("results", {})
-    figures = []
-    for metric in suite.metrics:
-        with_times = metric.startswith("success_") and bool(times)
-        n_cols = 3 if with_times else 1
-        fig = Figure(figsize=(5.2 * n_cols, 3.6 * len(envs)))
-        axes = fig.subplots(len(envs), n_cols, squeeze=False)
-        for row, env in enumerate(envs):
-            runs = [run for run in results if run["env"] == env]
-            budget = float(max(run["timesteps"] for run in runs))
-            ax = axes[row, 0]
-            for method in methods:
-                _mean_curve(ax, [run for run in runs if run["method"] == method], metric, colors[method], method)
-            ax.set_title(f"{_short(env)}: {metric}")
-            ax.set_xlabel("environment steps")
-            ax.set_xlim(0, budget * 1.04)
-            if metric.startswith("success"):
-                ax.set_ylim(-0.02, 1.02)
-                for threshold in suite.solve_thresholds:
-                    ax.axhline(threshold, color="0.6", linestyle="--", linewidth=0.8)
-            ax.grid(alpha=0.3)
-            if ax.get_legend_handles_labels()[0]:
-                ax.legend(fontsize="small")
-            if with_times:
-                cells = {method: times.get(env, {}).get(method, {}).get(metric, {}) for method in methods}
-                _time_panel(axes[row, 1], cells, methods, colors, "steps", budget)
-                axes[row, 1].set_title(f"time to solve, {_task(metric)} (env steps)")
-                limits = [
-                    seed["censored_at_s"]
-                    for by_key in cells.values()
-                    for cell in by_key.values()
-                    for seed in cell.get("per_seed", [])
-                    if seed.get("censored_at_s") is not None
-                ]
-                _time_panel(axes[row, 2], cells, methods, colors, "train_time_s", max(limits, default=1.0))
-                axes[row, 2].set_title(f"time to solve, {_task(metric)} (training s)")
-        fig.suptitle(f"{suite.name} (v{suite.version}): {metric}, mean +- std over seeds; time to solve: median [95% CI]")
-        fig.tight_layout()
-        if out is not None:
-            Path(out).mkdir(parents=True, exist_ok=True)
-            fig.savefig(Path(out) / f"{metric}.png", dpi=100)
-        figures.append(fig)
-    subgoal_figure = plot_subgoal_error(suite, results, out)
-    if subgoal_figure is not None:
-        figures.append(subgoal_figure)
-    return figures

@@ -651,7 +651,7 @@ def _derive(suite: Suite, suite_dir: Path, plots: bool) -> dict[str, Any]:
     summary = aggregate(suite, results)
     (suite_dir / "aggregate.json").write_text(json.dumps(summary, indent=2))
     if plots and results:
-        from sb3_ve.benchmark.report import plot_suite
+        from sb3_ve.benchmark.plotting import plot_suite
 
         plot_suite(suite, results, summary, suite_dir / "plots")
     summary["runs"] = results
