@@ -427,6 +427,18 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
 
     Real rows always keep their stored flags.
 
+    **n-step returns** (``n_steps > 1``, SB3's ``replay_buffer_kwargs={"n_steps": n, "gamma": gamma}``
+    convention of :class:`~stable_baselines3.common.buffers.NStepReplayBuffer`, which takes no Dict
+    observations): every row ``(s_t, a_t, g)`` gets the return ``sum_k gamma^k r_{t+k}`` over the next
+    ``m <= n`` steps of its own episode, each reward for the row's goal (the stored rewards for real rows,
+    ``compute_reward(next_achieved_goal_{t+k}, g)`` for relabeled ones), ``next_observations`` of step
+    ``t + m - 1`` with the row's goal, and ``discounts = gamma^m`` for the bootstrap (read by SB3's SAC
+    and TD3 and by VESAC). The window ends early at the episode's end and after a terminal step (a
+    stored termination; for relabeled rows with ``relabel_dones="success"``, the step that reaches ``g``).
+    Like SB3's n-step buffer it bootstraps from the behaviour policy's next ``n - 1`` actions without
+    correction (biased toward the data's returns off-policy). ``n_steps=1`` samples exactly the 1-step
+    rows (and ``discounts`` None).
+
     :param buffer_size: Max number of transitions in the buffer
     :param observation_space: Goal-conditioned Dict observation space
     :param action_space: Action space
@@ -475,6 +487,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
     :param density_kwargs: Extra arguments of :class:`~sb3_ve.density.TaskDensityModel`
         (``hidden_features``, ``num_layers``, ``log_scale_bound``, ``device``, ...)
     :param relabel_dones: ``"keep"`` or ``"success"``, see above
+    :param n_steps: Steps of the n-step return of every row, see above (1: the usual 1-step target, as in
+        the paper)
+    :param gamma: Discount of the n-step return; must be the algorithm's ``gamma`` (VESAC checks it)
     """
 
     def __init__(
@@ -506,6 +521,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         density_warmup_updates: int = 100,
         density_kwargs: dict[str, Any] | None = None,
         relabel_dones: str = "keep",
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ):
         observation_space = check_goal_observation_space(observation_space, vector_goals=False)
         super().__init__(
@@ -533,6 +550,12 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             raise ValueError(f"relabel_dones must be one of {RELABEL_DONES}, got {relabel_dones!r}.")
         if density_train_freq < 1 or density_gradient_steps < 0:
             raise ValueError("density_train_freq must be >= 1 and density_gradient_steps >= 0.")
+        if int(n_steps) != n_steps or n_steps < 1:
+            raise ValueError(f"n_steps must be an integer >= 1 (steps of the n-step return), got {n_steps!r}.")
+        if not 0.0 < gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1] (the algorithm's discount), got {gamma!r}.")
+        self.n_steps = int(n_steps)
+        self.gamma = float(gamma)
 
         self.actual_fraction = float(actual_fraction)
         self.virtual_fraction = float(virtual_fraction)
@@ -787,6 +810,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         self.__dict__.setdefault("density_scored_fraction", 1.0)
         self.__dict__.setdefault("_episodes_version", 0)
         self.__dict__.setdefault("_valid_cache", None)
+        self.__dict__.setdefault("n_steps", 1)
+        self.__dict__.setdefault("gamma", 0.99)
         if "_goal_shape" not in self.__dict__:
             self._goal_shape = get_obs_shape(self.observation_space.spaces[self.reward_goal_keys[1]])  # type: ignore[attr-defined]
 
@@ -925,7 +950,10 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         relabel_batch, real_batch = np.split(batch_indices, [n_relabel])
         relabel_env, real_env = np.split(env_indices, [n_relabel])
 
-        real_data = self._get_real_samples(real_batch, real_env, env)
+        if self.n_steps == 1:
+            real_data = self._get_real_samples(real_batch, real_env, env)
+        else:
+            real_data = self._real_n_step(real_batch, real_env, env)
         goal_batch, goal_env = self._goal_indices(relabel_batch[:n_actual], relabel_env[:n_actual])
         relabel_kind = np.full(n_relabel, ACTUAL, dtype=np.int8)
         n_realized_virtual = 0
@@ -953,6 +981,7 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             },
             dones=th.cat((real_data.dones, relabeled_data.dones)),
             rewards=th.cat((real_data.rewards, relabeled_data.rewards)),
+            discounts=None if self.n_steps == 1 else th.cat((real_data.discounts, relabeled_data.discounts)),  # type: ignore[arg-type]
         )
         no_goal = np.full(len(real_batch), -1)
         sources = BatchSources(
@@ -1159,6 +1188,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         :return: the samples, and the (unnormalized) tasks (achieved goal of s, new goal) that rewards
             and task features are computed on
         """
+        if self.n_steps > 1:
+            return self._relabeled_n_step(batch_indices, env_indices, goal_batch, goal_env, env)
         obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.observations.items()}
         next_obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.next_observations.items()}
         n = len(batch_indices)
@@ -1206,6 +1237,128 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             next_observations={key: self.to_torch(value) for key, value in next_obs.items()},
             dones=self.to_torch(dones).reshape(-1, 1),
             rewards=self.to_torch(self._normalize_reward(rewards.reshape(-1, 1), env)),  # type: ignore[arg-type]
+        )
+        return samples, (obs_ag, goals)
+
+    # ------------------------------------------------------------------ n-step returns
+    def n_step_window(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """
+        The next ``n_steps`` transitions of each row's episode.
+
+        :param batch_indices: rows' buffer positions (of finished episodes)
+        :param env_indices: rows' env indices
+        :return: ``indices`` (B, n_steps), the buffer positions of steps t, ..., t + n - 1 (modulo the
+            capacity), and ``inside`` (B, n_steps), False for the steps past the episode's end
+        """
+        offsets = np.arange(self.n_steps)
+        step_in_episode = (batch_indices - self.ep_start[batch_indices, env_indices]) % self.buffer_size
+        steps_left = self.ep_length[batch_indices, env_indices] - step_in_episode  # >= 1
+        indices = (batch_indices[:, None] + offsets[None, :]) % self.buffer_size
+        return indices, offsets[None, :] < steps_left[:, None]
+
+    def _n_step_return(
+        self, rewards: np.ndarray, terminal: np.ndarray, inside: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Discounted return of each row over its window, ending at the window's end or after its first terminal step.
+
+        :param rewards: (B, n) per-step rewards (normalized where a VecNormalize is given)
+        :param terminal: (B, n) per-step terminal flags (timeouts excluded)
+        :param inside: (B, n) steps inside the episode
+        :return: returns (B,), the index of each row's last used step (B,), its terminal flag (B,), and the
+            bootstrap discounts gamma^m (B,)
+        """
+        terminal = terminal.astype(bool) & inside
+        after_terminal = (np.cumsum(terminal, axis=1) - terminal) > 0
+        used = inside & ~after_terminal
+        n_used = used.sum(axis=1)  # >= 1: step t is always inside
+        powers = self.gamma ** np.arange(self.n_steps, dtype=np.float64)
+        returns = (rewards * powers[None, :] * used).sum(axis=1)
+        last = n_used - 1
+        done = terminal[np.arange(len(last)), last].astype(np.float32)
+        return returns.astype(np.float32), last, done, (self.gamma**n_used).astype(np.float32)
+
+    def _real_n_step(
+        self, batch_indices: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> DictReplayBufferSamples:
+        """Real rows with n-step returns of the stored rewards (their own goal) and stored terminal flags."""
+        indices, inside = self.n_step_window(batch_indices, env_indices)
+        envs = env_indices[:, None]
+        rewards = self._normalize_reward(self.rewards[indices, envs], env)
+        terminal = self.dones[indices, envs] * (1 - self.timeouts[indices, envs])
+        returns, last, done, discounts = self._n_step_return(rewards, terminal, inside)
+        last_indices = indices[np.arange(len(last)), last]
+        obs = self._normalize_obs({key: array[batch_indices, env_indices] for key, array in self.observations.items()}, env)
+        next_obs = self._normalize_obs(
+            {key: array[last_indices, env_indices] for key, array in self.next_observations.items()}, env
+        )
+        return DictReplayBufferSamples(
+            observations={key: self.to_torch(value) for key, value in obs.items()},  # type: ignore[union-attr]
+            actions=self.to_torch(self.actions[batch_indices, env_indices]),
+            next_observations={key: self.to_torch(value) for key, value in next_obs.items()},  # type: ignore[union-attr]
+            dones=self.to_torch(done).reshape(-1, 1),
+            rewards=self.to_torch(returns).reshape(-1, 1),
+            discounts=self.to_torch(discounts).reshape(-1, 1),
+        )
+
+    def _relabeled_n_step(
+        self,
+        batch_indices: np.ndarray,
+        env_indices: np.ndarray,
+        goal_batch: np.ndarray,
+        goal_env: np.ndarray,
+        env: VecNormalize | None = None,
+    ) -> tuple[DictReplayBufferSamples, tuple[np.ndarray, np.ndarray]]:
+        """:meth:`_get_relabeled_samples` with n-step returns: rewards of the new goal along the row's own episode."""
+        indices, inside = self.n_step_window(batch_indices, env_indices)
+        n, n_steps = indices.shape
+        envs = np.repeat(env_indices, n_steps)
+        flat = indices.reshape(-1)
+        obs = {key: array[batch_indices, env_indices] for key, array in self.observations.items()}
+        new_goals = {}
+        for achieved_key, desired_key in [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if self.paired_goals else []):
+            new_goals[desired_key] = self.next_observations[achieved_key][goal_batch, goal_env]
+            obs[desired_key] = new_goals[desired_key]
+        achieved_key, desired_key = self.reward_goal_keys
+        goals = new_goals[desired_key]
+        step_goals = np.repeat(goals, n_steps, axis=0)
+        step_achieved = self.next_observations[achieved_key][flat, envs]
+        infos = list(copy.deepcopy(self.infos[flat, envs])) if self.copy_info_dict else [{} for _ in range(n * n_steps)]
+        assert self.env is not None, (
+            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
+            "call set_env(env) after loading."
+        )
+        if self.relabel_dones == "success":
+            both = checked_compute_reward(
+                self.env, np.concatenate([step_achieved, step_goals]), np.concatenate([step_goals, step_goals]), infos + infos
+            )
+            step_rewards, success_rewards = np.split(both, [n * n_steps])
+            terminal = (step_rewards == success_rewards).reshape(n, n_steps)
+        else:
+            step_rewards = checked_compute_reward(self.env, step_achieved, step_goals, infos)
+            terminal = (self.dones[flat, envs] * (1 - self.timeouts[flat, envs])).reshape(n, n_steps)
+            if not self._warned_terminal_relabel and (terminal.astype(bool) & inside).any():
+                self._warned_terminal_relabel = True
+                warnings.warn(
+                    "A relabeled row carries a termination of its original goal (the env ends episodes, e.g. on success). "
+                    "With relabel_dones='keep' (HerReplayBuffer's behaviour) that flag is kept although the goal changed; "
+                    "use relabel_dones='success' to make relabeled rows terminal exactly when their new goal is reached."
+                )
+        rewards = self._normalize_reward(step_rewards.reshape(n, n_steps).astype(np.float32), env)
+        returns, last, done, discounts = self._n_step_return(rewards, terminal, inside)
+        last_indices = indices[np.arange(n), last]
+        next_obs = {key: array[last_indices, env_indices] for key, array in self.next_observations.items()}
+        next_obs.update(new_goals)
+        obs_ag = obs[achieved_key]
+        obs_n = self._normalize_obs(obs, env)
+        next_obs_n = self._normalize_obs(next_obs, env)
+        samples = DictReplayBufferSamples(
+            observations={key: self.to_torch(value) for key, value in obs_n.items()},  # type: ignore[union-attr]
+            actions=self.to_torch(self.actions[batch_indices, env_indices]),
+            next_observations={key: self.to_torch(value) for key, value in next_obs_n.items()},  # type: ignore[union-attr]
+            dones=self.to_torch(done).reshape(-1, 1),
+            rewards=self.to_torch(returns).reshape(-1, 1),
+            discounts=self.to_torch(discounts).reshape(-1, 1),
         )
         return samples, (obs_ag, goals)
 

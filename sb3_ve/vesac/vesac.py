@@ -382,10 +382,19 @@ class VESAC(SAC):
 
     # ------------------------------------------------------------------ set-up
     def _setup_model(self) -> None:
+        if self.replay_buffer_kwargs.get("n_steps", 1) > 1:
+            # n-step returns (the buffer's n_steps): the buffer discounts with the algorithm's gamma
+            self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
         if self.env is None and self.replay_buffer is None:
             build_replay_buffer_without_env(self)  # VESAC.load(path) without an env
         super()._setup_model()
         warn_if_slow_torch_threads(self.device)
+        buffer_gamma = getattr(self.replay_buffer, "gamma", self.gamma)
+        if getattr(self.replay_buffer, "n_steps", 1) > 1 and not math.isclose(buffer_gamma, self.gamma):
+            raise ValueError(
+                f"The replay buffer's n-step returns discount with gamma={buffer_gamma}, VESAC with gamma={self.gamma}: "
+                f"drop 'gamma' from replay_buffer_kwargs (VESAC fills in its own) or set it to {self.gamma}."
+            )
         if self.subgoal_source == "oracle" and isinstance(self.policy.task_extractor, ImageGoalExtractor):
             raise ValueError(
                 "subgoal_source='oracle' gives subgoal state vectors, but with image goals subgoals are latents of the "
