@@ -79,6 +79,23 @@ METHODS: dict[str, Method] = {
             "VESAC training pi^h on every second gradient step (subgoal_train_freq=2, VESAC's default since it was "
             "measured here; the committed ve runs train it every step)",
         ),
+        # n-step returns (issue 11's critic-side remedy): the critic's distances, which the planner's cost reads,
+        # propagate n steps per target-network hop instead of one
+        Method(
+            "ve_n_step5",
+            "vesac",
+            {"replay_buffer_kwargs": {"n_steps": 5}},
+            "VESAC with 5-step returns (replay_buffer_kwargs n_steps=5)",
+        ),
+        Method(
+            "sac_her_n_step5",
+            "sac",
+            {
+                "replay_buffer_class": "VirtualExperienceReplayBuffer",
+                "replay_buffer_kwargs": {"virtual_fraction": 0.0, "n_steps": 5, "gamma": 0.99},
+            },
+            "SAC + HER with 5-step returns (the VE buffer without virtual goals, which samples HerReplayBuffer's rows)",
+        ),
         # the planner's switches, each set back from VESAC's default (the planner suites)
         Method(
             "ve_random_candidates",
@@ -245,8 +262,9 @@ class Suite:
 
 _POINT_MAZES = tuple(f"sb3_ve/PointMaze-{maze}-v0" for maze in ("U", "S", "W", "Pi"))
 _ALL_METHODS = ("sac_her", "ve", "ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl")
-#: the U maze of ``pointmaze`` also runs the cheaper VESAC step of issue 12 (time to solve in wall-clock)
-_U_METHODS = (*_ALL_METHODS, "ve_subgoal_freq2")
+#: the U maze of ``pointmaze`` also runs the cheaper VESAC step of issue 12 (time to solve in wall-clock) and
+#: n-step returns for both VE and SAC + HER (issue 11's critic)
+_U_METHODS = (*_ALL_METHODS, "ve_subgoal_freq2", "ve_n_step5", "sac_her_n_step5")
 _U = "sb3_ve/PointMaze-U-v0"
 #: the planner suites' methods: VESAC, each planner switch set back, the oracle's upper bound, SAC + HER
 _PLANNER_METHODS = (
@@ -299,7 +317,14 @@ SUITES: dict[str, Suite] = {
             method_seeds={_U: {"sac_her": (0, 1, 2, 3, 4), "ve": (0, 1, 2, 3, 4)}},
             stop_when={env: HARDEST_SOLVED for env in _POINT_MAZES[1:]},
             version=2,
-            ratios=(*_RATIOS, ("ve_subgoal_freq2", "sac_her"), ("ve_subgoal_freq2", "ve")),
+            ratios=(
+                *_RATIOS,
+                ("ve_subgoal_freq2", "sac_her"),
+                ("ve_subgoal_freq2", "ve"),
+                ("ve_n_step5", "ve_oracle"),
+                ("ve_n_step5", "sac_her"),
+                ("ve_n_step5", "sac_her_n_step5"),
+            ),
         ),
         Suite(
             "stitch-u",
