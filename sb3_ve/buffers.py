@@ -1169,6 +1169,49 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         low, high = self.density_band
         return ok & (e > low * mean) & (e < high * mean)
 
+    def _infos_at(self, batch_indices: np.ndarray, env_indices: np.ndarray) -> list[dict[str, Any]]:
+        """The stored info dicts of these transitions (copies) with ``copy_info_dict``, else empty ones."""
+        if self.copy_info_dict:
+            return list(copy.deepcopy(self.infos[batch_indices, env_indices]))
+        return [{} for _ in range(len(batch_indices))]
+
+    def _new_goals(self, goal_batch: np.ndarray, goal_env: np.ndarray) -> dict[str, np.ndarray]:
+        """Desired-goal key -> the next achieved goal of the source transitions (also the goal states for image goals)."""
+        pairs = [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if self.paired_goals else [])
+        return {desired_key: self.next_observations[achieved_key][goal_batch, goal_env] for achieved_key, desired_key in pairs}
+
+    def _relabeled_rewards(
+        self, next_achieved: np.ndarray, goals: np.ndarray, infos: list[dict[str, Any]], stored_terminal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Rewards ``compute_reward(next_achieved, goals, infos)`` of relabeled transitions and their terminal
+        flags by ``relabel_dones``: ``stored_terminal`` (the stored dones without timeouts) for ``"keep"``,
+        with a one-time warning where one is set; reaching the goal for ``"success"``.
+
+        :return: rewards and terminal flags (float32), one per transition
+        """
+        assert self.env is not None, (
+            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
+            "call set_env(env) after loading."
+        )
+        n = len(goals)
+        if self.relabel_dones == "success":
+            # One call: rewards of (s', g) and the reward of a reached goal (g, g).
+            both = checked_compute_reward(
+                self.env, np.concatenate([next_achieved, goals]), np.concatenate([goals, goals]), infos + infos
+            )
+            rewards, success_rewards = np.split(both, [n])
+            return rewards, (rewards == success_rewards).astype(np.float32)
+        rewards = checked_compute_reward(self.env, next_achieved, goals, infos)
+        if not self._warned_terminal_relabel and n > 0 and stored_terminal.any():
+            self._warned_terminal_relabel = True
+            warnings.warn(
+                "A relabeled row carries a termination of its original goal (the env ends episodes, e.g. on success). "
+                "With relabel_dones='keep' (HerReplayBuffer's behaviour) that flag is kept although the goal changed; "
+                "use relabel_dones='success' to make relabeled rows terminal exactly when their new goal is reached."
+            )
+        return rewards, stored_terminal
+
     def _get_relabeled_samples(
         self,
         batch_indices: np.ndarray,
@@ -1192,43 +1235,15 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
             return self._relabeled_n_step(batch_indices, env_indices, goal_batch, goal_env, env)
         obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.observations.items()}
         next_obs = {key: obs[batch_indices, env_indices, :] for key, obs in self.next_observations.items()}
-        n = len(batch_indices)
-        if self.copy_info_dict:
-            infos = list(copy.deepcopy(self.infos[batch_indices, env_indices]))
-        else:
-            infos = [{} for _ in range(n)]
-        pairs = [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if self.paired_goals else [])
-        for achieved_key, desired_key in pairs:
-            new_goal = self.next_observations[achieved_key][goal_batch, goal_env]
-            obs[desired_key] = new_goal
-            next_obs[desired_key] = new_goal
+        infos = self._infos_at(batch_indices, env_indices)
+        new_goals = self._new_goals(goal_batch, goal_env)
+        obs.update(new_goals)
+        next_obs.update(new_goals)
         achieved_key, desired_key = self.reward_goal_keys
         obs_ag, goals = obs[achieved_key], obs[desired_key]
-        assert self.env is not None, (
-            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
-            "call set_env(env) after loading."
-        )
-        if self.relabel_dones == "success":
-            # One call: rewards of (s', g) and the reward of a reached goal (g, g).
-            both = checked_compute_reward(
-                self.env,
-                np.concatenate([next_obs[achieved_key], goals]),
-                np.concatenate([goals, goals]),
-                infos + infos,
-            )
-            rewards, success_rewards = np.split(both, [n])
-            dones = (rewards == success_rewards).astype(np.float32)
-        else:
-            # the new state depends on s_t and a_t, so r_t = reward(next_achieved_goal, new goal)
-            rewards = checked_compute_reward(self.env, next_obs[achieved_key], goals, infos)
-            dones = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
-            if not self._warned_terminal_relabel and n > 0 and dones.any():
-                self._warned_terminal_relabel = True
-                warnings.warn(
-                    "A relabeled row carries a termination of its original goal (the env ends episodes, e.g. on success). "
-                    "With relabel_dones='keep' (HerReplayBuffer's behaviour) that flag is kept although the goal changed; "
-                    "use relabel_dones='success' to make relabeled rows terminal exactly when their new goal is reached."
-                )
+        # the new state depends on s_t and a_t, so r_t = reward(next_achieved_goal, new goal)
+        stored = self.dones[batch_indices, env_indices] * (1 - self.timeouts[batch_indices, env_indices])
+        rewards, dones = self._relabeled_rewards(next_obs[achieved_key], goals, infos, stored)
         obs = self._normalize_obs(obs, env)  # type: ignore[assignment]
         next_obs = self._normalize_obs(next_obs, env)  # type: ignore[assignment]
         samples = DictReplayBufferSamples(
@@ -1312,38 +1327,21 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         """:meth:`_get_relabeled_samples` with n-step returns: rewards of the new goal along the row's own episode."""
         indices, inside = self.n_step_window(batch_indices, env_indices)
         n, n_steps = indices.shape
-        envs = np.repeat(env_indices, n_steps)
-        flat = indices.reshape(-1)
+        flat, envs = indices.reshape(-1), np.repeat(env_indices, n_steps)
         obs = {key: array[batch_indices, env_indices] for key, array in self.observations.items()}
-        new_goals = {}
-        for achieved_key, desired_key in [_GOAL_KEYS] + ([GOAL_STATE_KEYS] if self.paired_goals else []):
-            new_goals[desired_key] = self.next_observations[achieved_key][goal_batch, goal_env]
-            obs[desired_key] = new_goals[desired_key]
+        new_goals = self._new_goals(goal_batch, goal_env)
+        obs.update(new_goals)
         achieved_key, desired_key = self.reward_goal_keys
         goals = new_goals[desired_key]
-        step_goals = np.repeat(goals, n_steps, axis=0)
-        step_achieved = self.next_observations[achieved_key][flat, envs]
-        infos = list(copy.deepcopy(self.infos[flat, envs])) if self.copy_info_dict else [{} for _ in range(n * n_steps)]
-        assert self.env is not None, (
-            "VirtualExperienceReplayBuffer needs a VecEnv to compute rewards of relabeled rows: "
-            "call set_env(env) after loading."
+        # the steps past the episode's end belong to another episode: their flags do not count
+        stored = self.dones[flat, envs] * (1 - self.timeouts[flat, envs]) * inside.reshape(-1)
+        step_rewards, terminal = self._relabeled_rewards(
+            self.next_observations[achieved_key][flat, envs],
+            np.repeat(goals, n_steps, axis=0),
+            self._infos_at(flat, envs),
+            stored,
         )
-        if self.relabel_dones == "success":
-            both = checked_compute_reward(
-                self.env, np.concatenate([step_achieved, step_goals]), np.concatenate([step_goals, step_goals]), infos + infos
-            )
-            step_rewards, success_rewards = np.split(both, [n * n_steps])
-            terminal = (step_rewards == success_rewards).reshape(n, n_steps)
-        else:
-            step_rewards = checked_compute_reward(self.env, step_achieved, step_goals, infos)
-            terminal = (self.dones[flat, envs] * (1 - self.timeouts[flat, envs])).reshape(n, n_steps)
-            if not self._warned_terminal_relabel and (terminal.astype(bool) & inside).any():
-                self._warned_terminal_relabel = True
-                warnings.warn(
-                    "A relabeled row carries a termination of its original goal (the env ends episodes, e.g. on success). "
-                    "With relabel_dones='keep' (HerReplayBuffer's behaviour) that flag is kept although the goal changed; "
-                    "use relabel_dones='success' to make relabeled rows terminal exactly when their new goal is reached."
-                )
+        terminal = terminal.reshape(n, n_steps)
         rewards = self._normalize_reward(step_rewards.reshape(n, n_steps).astype(np.float32), env)
         returns, last, done, discounts = self._n_step_return(rewards, terminal, inside)
         last_indices = indices[np.arange(n), last]
