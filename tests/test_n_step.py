@@ -122,8 +122,8 @@ def test_bad_n_step_arguments_raise(kwargs, match):
         make_buffer(make_id_vec_env(), **kwargs)
 
 
-def _vesac(**kwargs):
-    return VESAC(
+def _model(algo=VESAC, **kwargs):
+    return algo(
         "MultiInputPolicy",
         make_maze_vec_env(max_episode_steps=30),
         learning_starts=60,
@@ -139,30 +139,19 @@ def _vesac(**kwargs):
 
 def test_vesac_gives_the_buffer_its_gamma_and_refuses_another():
     """VESAC fills in its own gamma for n-step returns, refuses a different one, and trains on the n-step rows."""
-    model = _vesac(gamma=0.95, replay_buffer_kwargs=dict(n_steps=3, density_warmup_updates=5))
+    model = _model(gamma=0.95, replay_buffer_kwargs=dict(n_steps=3, density_warmup_updates=5))
     assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (3, 0.95)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # a single finished episode at first: no virtual goals yet
         model.learn(150)
     assert model._n_updates > 50 and all(th.isfinite(p).all() for p in model.policy.parameters())
     with pytest.raises(ValueError, match=r"gamma=0\.99, VESAC with gamma=0\.95"):
-        _vesac(gamma=0.95, replay_buffer_kwargs=dict(n_steps=3, gamma=0.99))
+        _model(gamma=0.95, replay_buffer_kwargs=dict(n_steps=3, gamma=0.99))
 
 
 def test_sb3_sac_trains_on_n_step_rows(monkeypatch):
     """SB3's SAC (which bootstraps with the samples' ``discounts`` where given) trains on the n-step rows."""
-    model = SAC(
-        "MultiInputPolicy",
-        make_maze_vec_env(max_episode_steps=30),
-        learning_starts=60,
-        batch_size=32,
-        buffer_size=1000,
-        replay_buffer_class=VirtualExperienceReplayBuffer,
-        replay_buffer_kwargs=dict(n_steps=3, gamma=0.99, density_warmup_updates=5),
-        policy_kwargs=dict(net_arch=[16, 16]),
-        device="cpu",
-        seed=0,
-    )
+    model = _model(SAC, replay_buffer_kwargs=dict(n_steps=3, gamma=0.99, density_warmup_updates=5))
     seen = []
     sample = model.replay_buffer.sample
 
