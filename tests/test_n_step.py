@@ -166,3 +166,16 @@ def test_sb3_sac_trains_on_n_step_rows(monkeypatch):
         model.learn(100)
     assert seen and all(d is not None and th.all((d <= 0.99) & (d >= 0.99**3 - 1e-6)) for d in seen)
     assert all(th.isfinite(p).all() for p in model.policy.parameters())
+
+
+def test_vesac_takes_sb3s_n_steps_parameter(tmp_path):
+    """VESAC(n_steps=3), as SAC(n_steps=3): the buffer computes the returns (no 'n_steps is ignored' warning); kept by load."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*n_steps.*ignored")
+        model = _model(n_steps=3, gamma=0.97)
+    assert (model.n_steps, model.replay_buffer.n_steps, model.replay_buffer.gamma) == (3, 3, 0.97)
+    model.save(tmp_path / "model")
+    loaded = VESAC.load(tmp_path / "model", env=make_maze_vec_env(max_episode_steps=30), device="cpu")
+    assert (loaded.n_steps, loaded.replay_buffer.n_steps, loaded.replay_buffer.gamma) == (3, 3, 0.97)
+    with pytest.raises(ValueError, match="disagree"):
+        _model(n_steps=3, replay_buffer_kwargs=dict(n_steps=5))

@@ -135,7 +135,9 @@ class VESAC(SAC):
         (or a subclass); None selects it
     :param replay_buffer_kwargs: Keyword arguments of the replay buffer
     :param optimize_memory_usage: Not supported by the goal-relabeling buffers
-    :param n_steps: Must be 1 (n-step returns are not supported by goal relabeling)
+    :param n_steps: Steps of the critic's n-step returns (SB3's parameter; 1: the paper's 1-step target). VESAC
+        hands it to the buffer with its ``gamma`` (``replay_buffer_kwargs`` ``n_steps`` / ``gamma`` of
+        :class:`~sb3_ve.buffers.VirtualExperienceReplayBuffer`; either place works, conflicting values raise)
     :param ent_coef: SAC's entropy coefficient ("auto" learns it)
     :param target_update_interval: Update targets every this many gradient steps
     :param target_entropy: SAC's target entropy for ``ent_coef="auto"``
@@ -382,12 +384,23 @@ class VESAC(SAC):
 
     # ------------------------------------------------------------------ set-up
     def _setup_model(self) -> None:
-        if self.replay_buffer_kwargs.get("n_steps", 1) > 1:
-            # n-step returns (the buffer's n_steps): the buffer discounts with the algorithm's gamma
+        # n-step returns: computed by the buffer (SB3's own n-step buffer takes no Dict observations), with
+        # VESAC's gamma; n_steps may come as SB3's parameter or in replay_buffer_kwargs
+        buffer_n_steps = self.replay_buffer_kwargs.get("n_steps", self.n_steps)
+        if self.n_steps > 1 and buffer_n_steps != self.n_steps:
+            raise ValueError(
+                f"n_steps={self.n_steps} and replay_buffer_kwargs n_steps={buffer_n_steps} disagree: give it in one place."
+            )
+        if buffer_n_steps > 1:
+            self.replay_buffer_kwargs["n_steps"] = buffer_n_steps
             self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
         if self.env is None and self.replay_buffer is None:
             build_replay_buffer_without_env(self)  # VESAC.load(path) without an env
-        super()._setup_model()
+        n_steps, self.n_steps = self.n_steps, 1  # SB3 would warn that n_steps is ignored with a custom buffer class
+        try:
+            super()._setup_model()
+        finally:
+            self.n_steps = n_steps
         warn_if_slow_torch_threads(self.device)
         buffer_gamma = getattr(self.replay_buffer, "gamma", self.gamma)
         if getattr(self.replay_buffer, "n_steps", 1) > 1 and not math.isclose(buffer_gamma, self.gamma):
