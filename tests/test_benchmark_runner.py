@@ -76,18 +76,32 @@ def test_suites_build_their_matrices():
 
 def test_pointmaze_suite_has_the_issue_budgets():
     """
-    Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL and issue 12's
-    cheaper step x 3; evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3; evaluation every 10k; stop once hardest-task success
-    >= 0.8 twice).
+    Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL, issue 12's
+    cheaper step, 5-step returns for VE and SAC + HER x 3; evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3;
+    evaluation every 10k; stop once hardest-task success >= 0.8 twice).
     """
     suite = get_suite("pointmaze")
     cells = {(env, method): seeds for env, method, seeds in suite.cells()}
     assert cells[U_MAZE, "sac_her"] == cells[U_MAZE, "ve"] == (0, 1, 2, 3, 4)
-    for method in ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl", "ve_subgoal_freq2"):
+    u_methods = ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl", "ve_subgoal_freq2")
+    u_methods += ("ve_n_step5", "sac_her_n_step5")
+    for method in u_methods:
         assert cells[U_MAZE, method] == (0, 1, 2), method
     specs = {(spec.env, spec.method, spec.seed): spec for spec in build_matrix(suite)}
-    assert len(specs) == 5 + 5 + 6 * 3 + 3 * (3 + 3)
+    assert len(specs) == 5 + 5 + len(u_methods) * 3 + 3 * (3 + 3)
     assert specs[U_MAZE, "ve_subgoal_freq2", 0].hyperparams["subgoal_train_freq"] == 2
+    # 5-step returns: VESAC's buffer keeps the suite's virtual goals; SAC + HER's is the VE buffer without them
+    ve_n = specs[U_MAZE, "ve_n_step5", 0].hyperparams
+    assert ve_n["replay_buffer_kwargs"]["n_steps"] == 5 and ve_n["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
+    sac_n = specs[U_MAZE, "sac_her_n_step5", 0].hyperparams
+    assert sac_n["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
+    assert sac_n["replay_buffer_kwargs"] == {
+        "goal_selection_strategy": "future",
+        "n_sampled_goal": 4,
+        "virtual_fraction": 0.0,
+        "n_steps": 5,
+        "gamma": sac_n["gamma"],
+    }
     u = specs[U_MAZE, "ve", 4]
     assert (u.timesteps, u.eval_freq, u.stop_rule) == (40_000, 5_000, None)
     for maze in ("S", "W", "Pi"):
@@ -264,6 +278,8 @@ def test_methods_list():
         "ve_action_repeat4",
         "ve_v01",
         "ve_subgoal_freq2",
+        "ve_n_step5",
+        "sac_her_n_step5",
     }
     for method in METHODS.values():
         assert load_hyperparams(method.algo, U_MAZE)["policy"] == "MultiInputPolicy", method.name
