@@ -140,7 +140,7 @@ def _model(algo=VESAC, **kwargs):
 def test_vesac_gives_the_buffer_its_gamma_and_refuses_another():
     """VESAC fills in its own gamma for n-step returns, refuses a different one, and trains on the n-step rows."""
     model = _model(gamma=0.95, replay_buffer_kwargs=dict(n_steps=3, density_warmup_updates=5))
-    assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (3, 0.95)
+    assert (model.n_steps, model.replay_buffer.n_steps, model.replay_buffer.gamma) == (3, 3, 0.95)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # a single finished episode at first: no virtual goals yet
         model.learn(150)

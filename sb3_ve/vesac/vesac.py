@@ -391,6 +391,7 @@ class VESAC(SAC):
             raise ValueError(
                 f"n_steps={self.n_steps} and replay_buffer_kwargs n_steps={buffer_n_steps} disagree: give it in one place."
             )
+        self.n_steps = int(buffer_n_steps)
         if buffer_n_steps > 1:
             self.replay_buffer_kwargs["n_steps"] = buffer_n_steps
             self.replay_buffer_kwargs.setdefault("gamma", self.gamma)
