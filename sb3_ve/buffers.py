@@ -1303,14 +1303,28 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         terminal = self.dones[indices, envs] * (1 - self.timeouts[indices, envs])
         returns, last, done, discounts = self._n_step_return(rewards, terminal, inside)
         last_indices = indices[np.arange(len(last)), last]
-        obs = self._normalize_obs({key: array[batch_indices, env_indices] for key, array in self.observations.items()}, env)
-        next_obs = self._normalize_obs(
-            {key: array[last_indices, env_indices] for key, array in self.next_observations.items()}, env
-        )
+        obs = {key: array[batch_indices, env_indices] for key, array in self.observations.items()}
+        next_obs = {key: array[last_indices, env_indices] for key, array in self.next_observations.items()}
+        return self._n_step_samples(batch_indices, env_indices, obs, next_obs, returns, done, discounts, env)
+
+    def _n_step_samples(
+        self,
+        batch_indices: np.ndarray,
+        env_indices: np.ndarray,
+        obs: dict[str, np.ndarray],
+        next_obs: dict[str, np.ndarray],
+        returns: np.ndarray,
+        done: np.ndarray,
+        discounts: np.ndarray,
+        env: VecNormalize | None = None,
+    ) -> DictReplayBufferSamples:
+        """n-step rows as tensors: normalized observations, the rows' actions, returns, terminal flags and discounts."""
+        obs_n = self._normalize_obs(obs, env)
+        next_obs_n = self._normalize_obs(next_obs, env)
         return DictReplayBufferSamples(
-            observations={key: self.to_torch(value) for key, value in obs.items()},  # type: ignore[union-attr]
+            observations={key: self.to_torch(value) for key, value in obs_n.items()},  # type: ignore[union-attr]
             actions=self.to_torch(self.actions[batch_indices, env_indices]),
-            next_observations={key: self.to_torch(value) for key, value in next_obs.items()},  # type: ignore[union-attr]
+            next_observations={key: self.to_torch(value) for key, value in next_obs_n.items()},  # type: ignore[union-attr]
             dones=self.to_torch(done).reshape(-1, 1),
             rewards=self.to_torch(returns).reshape(-1, 1),
             discounts=self.to_torch(discounts).reshape(-1, 1),
@@ -1347,18 +1361,8 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
         last_indices = indices[np.arange(n), last]
         next_obs = {key: array[last_indices, env_indices] for key, array in self.next_observations.items()}
         next_obs.update(new_goals)
-        obs_ag = obs[achieved_key]
-        obs_n = self._normalize_obs(obs, env)
-        next_obs_n = self._normalize_obs(next_obs, env)
-        samples = DictReplayBufferSamples(
-            observations={key: self.to_torch(value) for key, value in obs_n.items()},  # type: ignore[union-attr]
-            actions=self.to_torch(self.actions[batch_indices, env_indices]),
-            next_observations={key: self.to_torch(value) for key, value in next_obs_n.items()},  # type: ignore[union-attr]
-            dones=self.to_torch(done).reshape(-1, 1),
-            rewards=self.to_torch(returns).reshape(-1, 1),
-            discounts=self.to_torch(discounts).reshape(-1, 1),
-        )
-        return samples, (obs_ag, goals)
+        samples = self._n_step_samples(batch_indices, env_indices, obs, next_obs, returns, done, discounts, env)
+        return samples, (obs[achieved_key], goals)
 
     def _record_tasks(
         self, real_batch: np.ndarray, real_env: np.ndarray, relabeled_obs_ag: np.ndarray, relabeled_goals: np.ndarray
