@@ -1542,6 +1542,34 @@ def read_replay_buffer(path: ReplayBufferPath, verbose: int = 0) -> ReplayBuffer
     return _read_replay_buffer(path, verbose)[0]
 
 
+def _check_n_step_settings(model: OffPolicyAlgorithm, buffer: ReplayBuffer, name: str) -> None:
+    """
+    Refuse a loaded buffer whose n-step returns differ from those the model trains with.
+
+    The buffer computes each row's n-step return and discount at sampling time (``n_steps``, ``gamma``),
+    so a file saved with other settings would silently change the critic's target: the model's
+    current buffer (built from its ``n_steps`` / ``replay_buffer_kwargs``) sets what is expected.
+    """
+    expected = int(getattr(model.replay_buffer, "n_steps", 1)) if model.replay_buffer is not None else 1
+    loaded = int(getattr(buffer, "n_steps", 1))
+    how = (
+        "build the model with the same setting (VESAC: n_steps=...; SAC with this buffer class: "
+        "replay_buffer_kwargs=dict(n_steps=..., gamma=...)), or change the file's: "
+        "buffer = read_replay_buffer(path); buffer.n_steps, buffer.gamma = ...; "
+        "stable_baselines3.common.save_util.save_to_pkl(path, buffer) (the stored transitions do not depend on them)."
+    )
+    if loaded != expected:
+        raise ValueError(
+            f"Cannot load the replay buffer {name}: it samples {loaded}-step returns, the model trains with "
+            f"{expected}-step returns. To load it, {how}"
+        )
+    if loaded > 1 and not math.isclose(float(getattr(buffer, "gamma", model.gamma)), float(model.gamma)):
+        raise ValueError(
+            f"Cannot load the replay buffer {name}: its {loaded}-step returns discount with gamma={buffer.gamma}, "
+            f"the model's gamma is {model.gamma}. To load it, {how}"
+        )
+
+
 def load_replay_buffer(model: OffPolicyAlgorithm, path: ReplayBufferPath, truncate_last_traj: bool = True) -> None:
     """
     ``model.load_replay_buffer(path, truncate_last_traj)`` with every check: use it with SAC, TD3,
@@ -1557,7 +1585,8 @@ def load_replay_buffer(model: OffPolicyAlgorithm, path: ReplayBufferPath, trunca
     :param path: the file written by ``save_replay_buffer`` (or an open binary file)
     :param truncate_last_traj: for HER buffers: treat the last, unfinished trajectory as finished
         (True) or continue it (False), as in SB3
-    :raises ValueError: if the file cannot be read, or the buffer belongs to another env
+    :raises ValueError: if the file cannot be read, the buffer belongs to another env, or its n-step
+        returns (``n_steps``, ``gamma``) differ from those of the model's current buffer
     """
     buffer, name = _read_replay_buffer(path, model.verbose)
     # SB3 < 2.1 buffers, as in SB3's load_replay_buffer: timeouts are not handled separately
@@ -1578,6 +1607,7 @@ def load_replay_buffer(model: OffPolicyAlgorithm, path: ReplayBufferPath, trunca
             f"Cannot load the replay buffer {name}: it holds observations {buffer.observation_space} and actions "
             f"{buffer.action_space}, the model takes {model.observation_space} and {model.action_space}."
         )
+    _check_n_step_settings(model, buffer, name)
     buffer.device = model.device
     model.replay_buffer = buffer
 

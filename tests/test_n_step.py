@@ -12,6 +12,7 @@ from conftest import collect, make_buffer, make_id_vec_env, make_maze_vec_env
 from stable_baselines3 import SAC
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve.buffers import load_replay_buffer
 
 GAMMA = 0.9
 MAX_STEPS = 10  # IdGoalEnv episodes: achieved goal [episode id, t], t = 0..10
@@ -179,3 +180,27 @@ def test_vesac_takes_sb3s_n_steps_parameter(tmp_path):
     assert (loaded.n_steps, loaded.replay_buffer.n_steps, loaded.replay_buffer.gamma) == (3, 3, 0.97)
     with pytest.raises(ValueError, match="disagree"):
         _model(n_steps=3, replay_buffer_kwargs=dict(n_steps=5))
+
+
+def test_a_saved_buffer_with_other_n_step_returns_is_refused_by_name(tmp_path):
+    """load_replay_buffer refuses a file whose n_steps or gamma differ from the model's buffer, names it, and keeps the old buffer."""
+    saver = _model(n_steps=3, gamma=0.97)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        saver.learn(60)
+    path = tmp_path / "three_step.pkl"
+    saver.save_replay_buffer(path)
+    one_step = _model()
+    kept = one_step.replay_buffer
+    with pytest.raises(ValueError, match=r"three_step\.pkl.*3-step returns, the model trains with 1-step"):
+        one_step.load_replay_buffer(path)
+    assert one_step.replay_buffer is kept
+    with pytest.raises(ValueError, match=r"three_step\.pkl.*gamma=0\.97, the model's gamma is 0\.99"):
+        _model(n_steps=3, gamma=0.99).load_replay_buffer(path)
+    same = _model(n_steps=3, gamma=0.97)
+    same.load_replay_buffer(path)
+    assert (same.replay_buffer.n_steps, same.replay_buffer.gamma, same.replay_buffer.size()) == (3, 0.97, saver.replay_buffer.size())
+    # SAC with the VE buffer, through sb3_ve.buffers.load_replay_buffer: its replay_buffer_kwargs set the expectation
+    load_replay_buffer(_model(SAC, gamma=0.97, replay_buffer_kwargs=dict(n_steps=3, gamma=0.97)), path)
+    with pytest.raises(ValueError, match="3-step returns, the model trains with 1-step"):
+        load_replay_buffer(_model(SAC), path)
