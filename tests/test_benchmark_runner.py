@@ -141,6 +141,8 @@ def test_bad_selections_are_refused():
         build_matrix(get_suite("smoke"), methods=["ppo"])
     with pytest.raises(ValueError, match="Unknown env"):
         build_matrix(get_suite("smoke"), envs=["NoSuchEnv-v0"])
+    with pytest.raises(ValueError, match=r"Did you mean sb3_ve/PointMaze-U-v0\?"):
+        build_matrix(get_suite("smoke"), envs=["PointMaze-U-v0"])
     with pytest.raises(ValueError, match="has no entry"):
         build_matrix(get_suite("smoke"), envs=["sb3_ve/PointMaze-U-Hardest-v0"], timesteps=10)
     with pytest.raises(ValueError, match="at least one seed"):

@@ -128,7 +128,11 @@ def build_matrix(
         check_names(methods)
     unregistered = [env for env in envs if env not in gym.registry]
     if unregistered:
-        raise ValueError(f"Unknown env id(s) {unregistered}: register them (sb3-ve ids are registered by `import sb3_ve`).")
+        hints = [f"sb3_ve/{env}" for env in unregistered if f"sb3_ve/{env}" in gym.registry]
+        hint = f" Did you mean {', '.join(hints)}? sb3-ve's ids carry the sb3_ve/ namespace." if hints else ""
+        raise ValueError(
+            f"Unknown env id(s) {unregistered}: register them (sb3-ve ids are registered by `import sb3_ve`).{hint}"
+        )
     if seeds is not None and not seeds:
         raise ValueError("The matrix needs at least one seed.")
     if timesteps is not None and timesteps < 1:
