@@ -183,7 +183,7 @@ def test_vesac_takes_sb3s_n_steps_parameter(tmp_path):
 
 
 def test_a_saved_buffer_with_other_n_step_returns_is_refused_by_name(tmp_path):
-    """load_replay_buffer refuses a file whose n_steps or gamma differ from the model's buffer, names it, and keeps the old buffer."""
+    """load_replay_buffer refuses a file with other n_steps or gamma than the model's buffer, names it, keeps the buffer."""
     saver = _model(n_steps=3, gamma=0.97)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
@@ -199,7 +199,8 @@ def test_a_saved_buffer_with_other_n_step_returns_is_refused_by_name(tmp_path):
         _model(n_steps=3, gamma=0.99).load_replay_buffer(path)
     same = _model(n_steps=3, gamma=0.97)
     same.load_replay_buffer(path)
-    assert (same.replay_buffer.n_steps, same.replay_buffer.gamma, same.replay_buffer.size()) == (3, 0.97, saver.replay_buffer.size())
+    loaded = same.replay_buffer
+    assert (loaded.n_steps, loaded.gamma, loaded.size()) == (3, 0.97, saver.replay_buffer.size())
     # SAC with the VE buffer, through sb3_ve.buffers.load_replay_buffer: its replay_buffer_kwargs set the expectation
     load_replay_buffer(_model(SAC, gamma=0.97, replay_buffer_kwargs=dict(n_steps=3, gamma=0.97)), path)
     with pytest.raises(ValueError, match="3-step returns, the model trains with 1-step"):
