@@ -12,12 +12,13 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.vesac.extractors import TaskRepresentation
-from sb3_ve.vesac.vesac import gaussian_kl, reverse_mixture_kl
+from sb3_ve.vesac.vesac import gaussian_kl, reverse_mixture_kl, soft_update
 
 gym.register_envs(gymnasium_robotics)
 
@@ -52,6 +53,29 @@ def test_gaussian_kl_matches_monte_carlo():
     assert analytic.item() == pytest.approx(mc_squashed.item(), rel=0.02, abs=0.01)
     assert gaussian_kl(mean_p, log_std_p, mean_p, log_std_p).item() == pytest.approx(0.0, abs=1e-6)
 
+
+
+def test_soft_update_is_sb3s_polyak_update():
+    """The fused soft update gives SB3's polyak_update; a VESAC step moves both targets (critic, prior actor) by tau."""
+    gen = th.Generator().manual_seed(0)
+    params = [th.randn(5, 3, generator=gen), th.randn(3, generator=gen)]
+    targets = [th.randn(5, 3, generator=gen), th.randn(3, generator=gen)]
+    expected = [t.clone() for t in targets]
+    polyak_update(params, expected, 0.005)
+    soft_update(params, targets, 0.005)
+    for got, want in zip(targets, expected, strict=True):
+        th.testing.assert_close(got, want, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="2 parameters and 1 target"):
+        soft_update(params, targets[:1], 0.005)
+
+    model = small_vesac(tau=0.25)
+    model.learn(64)
+    nets = {"critic": (model.critic, model.critic_target), "actor": (model.actor, model.actor_target)}
+    before = {name: [t.detach().clone() for t in target.parameters()] for name, (_, target) in nets.items()}
+    model.train(gradient_steps=1, batch_size=32)
+    for name, (online, target) in nets.items():
+        for old, new, param in zip(before[name], target.parameters(), online.parameters(), strict=True):
+            th.testing.assert_close(new, 0.75 * old + 0.25 * param.detach(), rtol=1e-5, atol=1e-6)
 
 def test_reward_convention_is_checked():
     """1/0 sparse rewards are refused with a message naming the wrapper and the parameter."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import io
 import math
 import pathlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -63,6 +63,23 @@ AWR_MAX_WEIGHT = 20.0
 #: epsilon inside the log of the mixture prior of ``kl_estimator="reverse_mixture"`` (RIS's code)
 MIXTURE_EPSILON = 1e-16
 
+
+def soft_update(params: Iterable[th.Tensor], target_params: Iterable[th.Tensor], tau: float) -> None:
+    """
+    Polyak (soft) update ``target <- (1 - tau) * target + tau * param``: SB3's ``polyak_update`` as one
+    fused ``lerp`` over all tensors (torch's multi-tensor kernel, as in ``torch.optim.swa_utils``' EMA)
+    instead of two kernels per tensor (issue 12: fewer passes over the weights), the same update up to
+    float rounding.
+
+    :param params: the online parameters
+    :param target_params: the target parameters, updated in place (same order and shapes)
+    :param tau: the soft update coefficient, in [0, 1]
+    """
+    params, target_params = list(params), list(target_params)
+    if len(params) != len(target_params):
+        raise ValueError(f"soft_update got {len(params)} parameters and {len(target_params)} target parameters.")
+    with th.no_grad():
+        th._foreach_lerp_(target_params, params, tau)
 
 def gaussian_kl(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_std_q: th.Tensor) -> th.Tensor:
     """
@@ -574,9 +591,9 @@ class VESAC(SAC):
 
             # --- 5. Target critics and target actor (the prior policy): polyak updates
             if gradient_step % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                soft_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                soft_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
