@@ -14,7 +14,8 @@ the ratio fair on a machine where other processes compete for the cores.
 
 VESAC configurations (``--configs``, see :data:`CONFIGS`): ``defaults`` (VESAC's current defaults) and
 ``v0.1`` (the defaults before the speed work: 4 random subgoal candidates on the whole batch, 10 KL samples,
-64 density candidates on every virtual row), plus variants that each set one switch back. Each VESAC step is broken down by
+64 density candidates on every virtual row), plus variants that each set one switch back, and
+``n_step5`` (the defaults with 5-step returns for the critic, ``n_steps=5``). Each VESAC step is broken down by
 timing its pieces: buffer sampling (relabeling, density scoring and training), the subgoal network's loss
 (candidates and their batched value evaluations), the KL term (subgoal samples and the batched prior pass);
 the rest is SAC's critic and actor updates, pi^h's forward and backward passes and the polyak updates.
@@ -63,6 +64,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "hindsight_objective": {"subgoal_objective": "hindsight"},
     "pi_h_every_step": {"subgoal_train_freq": 1},
     "2_random_candidates": {"n_subgoal_candidates": 2},
+    "n_step5": {"n_steps": 5},
 }
 
 
