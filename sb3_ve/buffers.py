@@ -1563,9 +1563,10 @@ def _check_n_step_settings(model: OffPolicyAlgorithm, buffer: ReplayBuffer, name
             f"Cannot load the replay buffer {name}: it samples {loaded}-step returns, the model trains with "
             f"{expected}-step returns. To load it, {how}"
         )
-    if loaded > 1 and not math.isclose(float(getattr(buffer, "gamma", model.gamma)), float(model.gamma)):
+    gamma = float(getattr(buffer, "gamma", model.gamma))
+    if loaded > 1 and not math.isclose(gamma, float(model.gamma)):
         raise ValueError(
-            f"Cannot load the replay buffer {name}: its {loaded}-step returns discount with gamma={buffer.gamma}, "
+            f"Cannot load the replay buffer {name}: its {loaded}-step returns discount with gamma={gamma}, "
             f"the model's gamma is {model.gamma}. To load it, {how}"
         )
 

@@ -54,7 +54,6 @@ def test_gaussian_kl_matches_monte_carlo():
     assert gaussian_kl(mean_p, log_std_p, mean_p, log_std_p).item() == pytest.approx(0.0, abs=1e-6)
 
 
-
 def test_soft_update_is_sb3s_polyak_update():
     """The fused soft update gives SB3's polyak_update; a VESAC step moves both targets (critic, prior actor) by tau."""
     gen = th.Generator().manual_seed(0)
@@ -76,6 +75,7 @@ def test_soft_update_is_sb3s_polyak_update():
     for name, (online, target) in nets.items():
         for old, new, param in zip(before[name], target.parameters(), online.parameters(), strict=True):
             th.testing.assert_close(new, 0.75 * old + 0.25 * param.detach(), rtol=1e-5, atol=1e-6)
+
 
 def test_reward_convention_is_checked():
     """1/0 sparse rewards are refused with a message naming the wrapper and the parameter."""

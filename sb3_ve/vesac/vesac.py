@@ -81,6 +81,7 @@ def soft_update(params: Iterable[th.Tensor], target_params: Iterable[th.Tensor],
     with th.no_grad():
         th._foreach_lerp_(target_params, params, tau)
 
+
 def gaussian_kl(mean_p: th.Tensor, log_std_p: th.Tensor, mean_q: th.Tensor, log_std_q: th.Tensor) -> th.Tensor:
     """
     KL(N(mean_p, std_p) || N(mean_q, std_q)) of diagonal Gaussians, summed over the last dim.
