@@ -6,8 +6,8 @@ Usage::
     python examples/train_vesac_pointmaze.py [--timesteps 20000] [--seed 0] [--out runs/vesac_pointmaze_u]
 
 CPU-sized settings: batch 256 instead of the paper's 2048 and 20k steps instead of 1e6
-(SAC+HER runs at ~80 env steps/s at batch 256 on a 2-core VM; VESAC, with sb3-ve 0.1's defaults, at
-about a third of that).
+(a VESAC gradient step at batch 256 costs about 1.6x SB3 SAC + HER's with today's defaults, 3.2x with
+sb3-ve 0.1's: ``benchmarks/results/update_speed.json``).
 The model, its replay buffer (with the task-density model) and an evaluation are saved in --out.
 
 The evaluation (printed, and written to ``evaluation.json``) runs the final deterministic policy on
