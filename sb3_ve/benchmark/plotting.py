@@ -116,6 +116,24 @@ def _save(fig: Any, out: str | Path | None, name: str) -> None:
         fig.savefig(Path(out) / f"{name}.png", dpi=100)
 
 
+def _env_grid(
+    results: Sequence[Mapping[str, Any]], envs: Sequence[str], n_cols: int, panel_size: tuple[float, float]
+) -> tuple[Any, list[tuple[str, Any, list[Mapping[str, Any]], float]]]:
+    """
+    A figure with a row of ``n_cols`` panels per env: the figure and, per row, ``(env, axes of the row,
+    the env's runs, its budget)`` (the largest ``timesteps`` of its runs).
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(panel_size[0] * n_cols, panel_size[1] * len(envs)))
+    axes = fig.subplots(len(envs), n_cols, squeeze=False)
+    rows = []
+    for row, env in enumerate(envs):
+        runs = [run for run in results if run["env"] == env]
+        rows.append((env, axes[row], runs, float(max(run["timesteps"] for run in runs))))
+    return fig, rows
+
+
 def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: str | Path | None = None) -> Any | None:
     """
     The planner's subgoal error beside success (issue 11): a row per env with the squared xy error of
@@ -129,8 +147,6 @@ def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: 
     :param out: folder of the PNG (``subgoal_mse.png``); None: do not save
     :return: the matplotlib figure, or None when no run logs ``subgoal_mse``
     """
-    from matplotlib.figure import Figure
-
     planned = [run for run in results if SUBGOAL_ERROR in run.get("evaluations", {})]
     if not planned:
         return None
@@ -139,24 +155,20 @@ def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: 
     envs = sorted({run["env"] for run in planned})
     methods = sorted({run["method"] for run in planned})
     colors = {method: f"C{i % 10}" for i, method in enumerate(sorted({run["method"] for run in results}))}
-    n_cols = 2 if success_metric else 1
-    fig = Figure(figsize=(5.6 * n_cols, 3.8 * len(envs)))
-    axes = fig.subplots(len(envs), n_cols, squeeze=False)
-    for row, env in enumerate(envs):
-        runs = [run for run in planned if run["env"] == env]
-        budget = float(max(run["timesteps"] for run in runs))
-        ax = axes[row, 0]
+    fig, rows = _env_grid(planned, envs, 2 if success_metric else 1, (5.6, 3.8))
+    for env, axes, runs, budget in rows:
+        ax = axes[0]
         for method in methods:
             own = [run for run in runs if run["method"] == method]
             _mean_curve(ax, own, SUBGOAL_ERROR, colors[method], f"{method}: planned")
             _mean_curve(ax, own, MIDPOINT_ERROR, colors[method], f"{method}: (s + g) / 2", linestyle="--", alpha=0.7)
             if success_metric:
-                _mean_curve(axes[row, 1], own, success_metric, colors[method], method)
+                _mean_curve(axes[1], own, success_metric, colors[method], method)
         _finish_curves(ax, f"{short_env(env)}: subgoal error to the oracle", budget)
         ax.set_ylabel("squared xy error")
         ax.set_ylim(bottom=0)
         if success_metric:
-            _finish_curves(axes[row, 1], f"{short_env(env)}: {success_metric}", budget, success=True)
+            _finish_curves(axes[1], f"{short_env(env)}: {success_metric}", budget, success=True)
     fig.suptitle(f"{suite.name} (v{suite.version}): planned subgoals against the oracle's, beside success")
     _save(fig, out, SUBGOAL_ERROR)
     return fig
@@ -178,8 +190,6 @@ def plot_suite(
     :param out: folder of the PNGs (``<metric>.png``, ``subgoal_mse.png``); None: do not save
     :return: the matplotlib figures
     """
-    from matplotlib.figure import Figure
-
     envs = sorted({run["env"] for run in results})
     methods = sorted({run["method"] for run in results})
     colors = {method: f"C{i % 10}" for i, method in enumerate(methods)}
@@ -187,13 +197,9 @@ def plot_suite(
     figures = []
     for metric in suite.metrics:
         with_times = metric.startswith("success_") and bool(times)
-        n_cols = 3 if with_times else 1
-        fig = Figure(figsize=(5.2 * n_cols, 3.6 * len(envs)))
-        axes = fig.subplots(len(envs), n_cols, squeeze=False)
-        for row, env in enumerate(envs):
-            runs = [run for run in results if run["env"] == env]
-            budget = float(max(run["timesteps"] for run in runs))
-            ax = axes[row, 0]
+        fig, rows = _env_grid(results, envs, 3 if with_times else 1, (5.2, 3.6))
+        for env, axes, runs, budget in rows:
+            ax = axes[0]
             for method in methods:
                 _mean_curve(ax, [run for run in runs if run["method"] == method], metric, colors[method], method)
             if metric.startswith("success"):
@@ -202,8 +208,8 @@ def plot_suite(
             _finish_curves(ax, f"{short_env(env)}: {metric}", budget, success=metric.startswith("success"))
             if with_times:
                 cells = {method: times.get(env, {}).get(method, {}).get(metric, {}) for method in methods}
-                _time_panel(axes[row, 1], cells, methods, colors, "steps", budget)
-                axes[row, 1].set_title(f"time to solve, {task_label(metric)} (env steps)")
+                _time_panel(axes[1], cells, methods, colors, "steps", budget)
+                axes[1].set_title(f"time to solve, {task_label(metric)} (env steps)")
                 limits = [
                     seed["censored_at_s"]
                     for by_key in cells.values()
@@ -211,8 +217,8 @@ def plot_suite(
                     for seed in cell.get("per_seed", [])
                     if seed.get("censored_at_s") is not None
                 ]
-                _time_panel(axes[row, 2], cells, methods, colors, "train_time_s", max(limits, default=1.0))
-                axes[row, 2].set_title(f"time to solve, {task_label(metric)} (training s)")
+                _time_panel(axes[2], cells, methods, colors, "train_time_s", max(limits, default=1.0))
+                axes[2].set_title(f"time to solve, {task_label(metric)} (training s)")
         fig.suptitle(f"{suite.name} (v{suite.version}): {metric}, mean +- std over seeds; time to solve: median [95% CI]")
         _save(fig, out, metric)
         figures.append(fig)
