@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 
 from sb3_ve.benchmark import (
     aggregate,
+    at_steps,
     censored_median,
     find_aggregates,
     format_ratio,
@@ -165,6 +167,45 @@ def test_aggregate_and_table_report_time_to_solve_and_early_stops():
     other = format_table([summary], ratios=[("sac_her", "ve")])
     assert "| sac_her / ve |" in other and "ve / sac_her" not in other
     assert format_time_cell(None, "steps") == "n/a"
+
+
+def test_at_steps_averages_the_evaluations_at_exactly_those_steps():
+    """Each step's mean is over the seeds evaluated there (a run stopped early has none), with its ms per step."""
+    runs = [run for run in _results() if run["method"] == "ve"]
+    runs[0]["evaluations"]["subgoal_mse"] = [1.0, 0.8, 0.6, 0.4, 0.2]
+    cells = at_steps(runs, ("success_random", "subgoal_mse", "not_a_column"), (400, 1000, 300))
+    assert set(cells) == {"400", "1000"}  # nobody was evaluated at step 300
+    assert cells["400"]["success_random"]["values"] == [0.5, 0.9, 0.1] and cells["400"]["n_runs"] == 3
+    assert cells["400"]["success_random"]["mean"] == pytest.approx(0.5)
+    assert cells["1000"]["success_random"]["seeds"] == [0, 2]  # seed 1 stopped at 600
+    assert cells["400"]["subgoal_mse"] == {"mean": 0.8, "ci95": [0.8, 0.8], "n_seeds": 1, "values": [0.8], "seeds": [0]}
+    assert "not_a_column" not in cells["400"]
+    assert cells["1000"]["train_ms_per_step"]["mean"] == pytest.approx(10.0)  # 0.01 s per step
+
+
+def test_aggregate_and_table_report_the_evaluations_at_report_steps():
+    """A suite's report_steps reach aggregate.json and the table: success per step, (k/n) seeds, subgoal error."""
+    suite = dataclasses.replace(get_suite("smoke"), report_steps=(400, 1000))
+    results = _results()
+    for run in results:
+        if run["method"] == "ve":
+            run["evaluations"]["subgoal_mse"] = [0.5] * len(run["evaluations"]["timesteps"])
+            run["evaluations"]["subgoal_mse_midpoint"] = [0.9] * len(run["evaluations"]["timesteps"])
+    summary = aggregate(suite, results)
+    block = summary["at_steps"]
+    assert block["steps"] == [400, 1000] and "bootstrap" in block["rule"]
+    assert block["results"][U_MAZE]["sac_her"]["400"]["success_random"]["mean"] == pytest.approx(0.1 / 3)
+    json.dumps(summary, allow_nan=False)
+    table = format_table([summary])
+    assert "Evaluations at 400 and 1k env steps" in table
+    header = "| env | method | random at 400 | random at 1k | hardest at 400 | hardest at 1k |"
+    assert f"{header} subgoal error at 400 (midpoint) | subgoal error at 1k (midpoint) | train ms / step (to 1k) |" in table
+    assert "| PointMaze-U-v0 | ve | 0.50 [0.10, 0.90] | 0.85 [0.70, 1.00] (2/3) |" in table
+    assert "| 0.50 (0.90) | 0.50 (0.90) | 10.0 |" in table
+    assert "| PointMaze-U-v0 | sac_her |" in table and "| n/a | n/a | 4.0 |" in table
+    assert "at_steps" not in aggregate(get_suite("smoke"), _results())  # no report_steps: no block
+    with pytest.raises(ValueError, match="report_steps"):
+        dataclasses.replace(get_suite("smoke"), report_steps=(0,))
 
 
 def test_plot_suite_draws_curves_and_time_to_solve(tmp_path):

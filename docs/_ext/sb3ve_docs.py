@@ -39,7 +39,16 @@ from sphinx.application import Sphinx
 from sphinx.util import logging
 from sphinx.util.docutils import SphinxDirective
 
-from sb3_ve.benchmark.report import TIME_NOTE, final_note, final_rows, heading, load_aggregate, time_rows
+from sb3_ve.benchmark.report import (
+    TIME_NOTE,
+    at_steps_note,
+    at_steps_rows,
+    final_note,
+    final_rows,
+    heading,
+    load_aggregate,
+    time_rows,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -178,7 +187,8 @@ def aggregate_rst(path: Path) -> list[str]:
     """
     reST for one ``aggregate.json`` of ``python -m sb3_ve.benchmark``: the final evaluation (a row per env
     and metric, a column per method, cells ``mean [low, high]``), the time to solve with its ratios
-    where the runs were committed, and the command and commits of the suite's ``meta.json``.
+    where the runs were committed, the evaluations at the suite's ``report_steps``, and the command and
+    commits of the suite's ``meta.json``.
     """
     summary = load_aggregate(path)
     rel = path.relative_to(REPO).as_posix()
@@ -200,6 +210,10 @@ def aggregate_rst(path: Path) -> list[str]:
     header, rows = time_rows(summary)
     if rows:
         out += [TIME_NOTE, ""]
+        out += _list_table(header, rows)
+    header, rows = at_steps_rows(summary)
+    if rows:
+        out += [at_steps_note(summary), ""]
         out += _list_table(header, rows)
     return out
 

@@ -9,6 +9,7 @@ Modules:
 * :mod:`sb3_ve.benchmark.runner`: one run, the matrix on local processes or Ray tasks, resuming, the
   folders (experiments vs committed results) and :func:`~sb3_ve.benchmark.runner.rebuild_suite`;
 * :mod:`sb3_ve.benchmark.aggregation`: metrics over seeds: final values with bootstrap intervals,
+  evaluations at given steps (a suite's ``report_steps``),
   time to solve with censoring, method / baseline ratios;
 * :mod:`sb3_ve.benchmark.report`: Markdown tables, the README's generated section, the status table;
 * :mod:`sb3_ve.benchmark.plotting`: learning curves with the time to solve, the subgoal error beside success;
@@ -105,6 +106,7 @@ from collections.abc import Sequence
 from sb3_ve.benchmark.aggregation import (
     N_BOOTSTRAP,
     aggregate,
+    at_steps,
     bootstrap_ci,
     censored_median,
     ratio_of_medians,
@@ -188,6 +190,7 @@ __all__ = [
     "StopRule",
     "Suite",
     "aggregate",
+    "at_steps",
     "bootstrap_ci",
     "build_matrix",
     "censored_median",

@@ -1,5 +1,5 @@
 """
-Metrics over seeds: final values with bootstrap intervals, time to solve with censoring, ratios.
+Metrics over seeds: final values with bootstrap intervals, time to solve with censoring, ratios, evaluations at given steps.
 
 Final values: per env, method and metric the mean over seeds of each run's last evaluation, with a
 95 % percentile-bootstrap interval of the mean (:func:`bootstrap_ci`). A run stopped early by its
@@ -36,6 +36,12 @@ baseline's at their censoring points (without censoring points: +inf for both en
 undefined inf / inf as 0 for the lower end and +inf for the upper). The interval is widened, never
 narrowed: a censored baseline bounds the upper end by method / censoring point instead of
 collapsing it to 0.
+
+Evaluations at given steps (:func:`at_steps`, for suites with
+:attr:`~sb3_ve.benchmark.suites.Suite.report_steps`, e.g. the planner ablation of issue 11 at 10k
+and 20k): each metric's mean over the seeds that have an evaluation at exactly that step, with the
+same bootstrap interval as the final values, and the training wall-clock per env step up to it.
+A run stopped early before a step has no value there; the cell says how many seeds it holds.
 """
 
 from __future__ import annotations
@@ -59,6 +65,14 @@ TIME_TO_SOLVE_RULE = (
     "the threshold; runs that never do are censored at their last evaluation and rank after every run that does; "
     "median over seeds ('> budget' when its rank falls on a censored run: more than half the seeds for an odd count, "
     f"at least half for an even one) with a conservative 95% percentile-bootstrap interval ({N_BOOTSTRAP} resamples)"
+)
+#: evaluation columns of the "at steps" table besides the suite's metrics: the planner's subgoal error and its
+#: straight-line-midpoint baseline on the same states (:class:`~sb3_ve.callbacks.GoalEvalCallback`, issue 11)
+AT_STEPS_EXTRA = ("subgoal_mse", "subgoal_mse_midpoint")
+AT_STEPS_RULE = (
+    f"mean over the seeds with an evaluation at exactly that step, 95% percentile bootstrap ({N_BOOTSTRAP} resamples); "
+    "train_ms_per_step: 1000 * train_time_s / env steps at that evaluation (training wall-clock without evaluation, "
+    "env steps and gradient steps together)"
 )
 
 
@@ -241,6 +255,56 @@ def ratio_of_medians(
     }
 
 
+# ---------------------------------------------------------------------------------------------- at given steps
+def _mean_cell(pairs: Sequence[tuple[int, float]]) -> dict[str, Any]:
+    values = [value for _, value in pairs]
+    low, high = bootstrap_ci(values)
+    return {
+        "mean": float(np.mean(values)),
+        "ci95": [low, high],
+        "n_seeds": len(values),
+        "values": values,
+        "seeds": [seed for seed, _ in pairs],
+    }
+
+
+def at_steps(runs: Sequence[Mapping[str, Any]], metrics: Sequence[str], steps: Sequence[int]) -> dict[str, Any]:
+    """
+    One cell's evaluations at given env steps, over its seeds (the rule is :data:`AT_STEPS_RULE`).
+
+    :param runs: the cell's runs, each with ``seed`` and ``evaluations`` (``evaluations.csv`` as column -> values)
+    :param metrics: evaluation columns to average (columns a run lacks are skipped for it)
+    :param steps: env steps; a run counts at a step only if it has an evaluation at exactly that step
+    :return: ``{step (str): {metric: {"mean", "ci95", "n_seeds", "values", "seeds"}, "train_ms_per_step": ...,
+        "n_runs": runs of the cell}}``; a step no run evaluated at is left out
+    """
+    out: dict[str, Any] = {}
+    for step in steps:
+        rows = []
+        for run in runs:
+            evaluations = run.get("evaluations") or {}
+            timesteps = [float(t) for t in evaluations.get("timesteps", [])]
+            if float(step) in timesteps:
+                rows.append((run["seed"], evaluations, timesteps.index(float(step))))
+        if not rows:
+            continue
+        cell: dict[str, Any] = {"n_runs": len(runs)}
+        for metric in (*metrics, "train_ms_per_step"):
+            column = "train_time_s" if metric == "train_ms_per_step" else metric
+            pairs = []
+            for seed, evaluations, index in rows:
+                if column not in evaluations or len(evaluations[column]) <= index:
+                    continue
+                value = float(evaluations[column][index])
+                if not math.isfinite(value):
+                    continue
+                pairs.append((seed, 1000.0 * value / step if metric == "train_ms_per_step" else value))
+            if pairs:
+                cell[metric] = _mean_cell(pairs)
+        out[str(step)] = cell
+    return out
+
+
 # ---------------------------------------------------------------------------------------------- aggregate
 def _stopped(result: Mapping[str, Any]) -> Mapping[str, Any] | None:
     return result.get("stopped_early") or None
@@ -297,7 +361,8 @@ def time_to_solve_ratio(
 def aggregate(suite: Suite, results: Sequence[Mapping[str, Any]], metrics: Sequence[str] | None = None) -> dict[str, Any]:
     """
     Per env and method: the mean over seeds of each metric's final value with its 95 % bootstrap
-    interval, the runs stopped early, and (for runs with their ``evaluations``) the time to solve.
+    interval, the runs stopped early, and (for runs with their ``evaluations``) the time to solve and,
+    for suites with ``report_steps``, the evaluations at those steps (:func:`at_steps`).
 
     :param suite: the suite
     :param results: the runs' results (``result.json`` contents; with ``"evaluations"``, the run's
@@ -306,7 +371,8 @@ def aggregate(suite: Suite, results: Sequence[Mapping[str, Any]], metrics: Seque
     :return: ``{"suite", "suite_version", "metrics", "ci", "results": {env: {method: {"timesteps",
         "stopped_early", metric: {"mean", "ci95", "n_seeds", "values", "seeds"}}}}, "time_to_solve":
         {"thresholds", "rule", "results": {env: {method: {metric: {threshold: {"per_seed", "steps",
-        "train_time_s"}}}}}, "ratios": [...]}}``
+        "train_time_s"}}}}}, "ratios": [...], "at_steps" (suites with ``report_steps``): {"steps", "rule",
+        "results": {env: {method: :func:`at_steps`}}}}``
     """
     metrics = tuple(metrics or suite.metrics)
     table: dict[str, dict[str, list[Mapping[str, Any]]]] = {}
@@ -314,6 +380,7 @@ def aggregate(suite: Suite, results: Sequence[Mapping[str, Any]], metrics: Seque
         table.setdefault(result["env"], {}).setdefault(result["method"], []).append(result)
     out: dict[str, Any] = {}
     times: dict[str, Any] = {}
+    steps: dict[str, Any] = {}
     success_metrics = [metric for metric in metrics if metric.startswith("success_")]
     for env, by_method in table.items():
         for method, runs in by_method.items():
@@ -329,20 +396,16 @@ def aggregate(suite: Suite, results: Sequence[Mapping[str, Any]], metrics: Seque
                 pairs = [(run["seed"], run["final"][metric]) for run in runs if metric in run["final"]]
                 if not pairs:
                     continue
-                values = [value for _, value in pairs]
-                low, high = bootstrap_ci(values)
-                cell[metric] = {
-                    "mean": float(np.mean(values)),
-                    "ci95": [low, high],
-                    "n_seeds": len(values),
-                    "values": values,
-                    "seeds": [seed for seed, _ in pairs],
-                }
+                cell[metric] = _mean_cell(pairs)
             out.setdefault(env, {})[method] = cell
             for metric in success_metrics:
                 cells = _time_cells(runs, metric, suite.solve_thresholds)
                 if cells:
                     times.setdefault(env, {}).setdefault(method, {})[metric] = cells
+            if suite.report_steps:
+                cells = at_steps(runs, (*metrics, *AT_STEPS_EXTRA), suite.report_steps)
+                if cells:
+                    steps.setdefault(env, {})[method] = cells
     summary: dict[str, Any] = {
         "suite": suite.name,
         "suite_version": suite.version,
@@ -372,4 +435,6 @@ def aggregate(suite: Suite, results: Sequence[Mapping[str, Any]], metrics: Seque
                                     }
                                 )
         summary["ratios"] = ratios
+    if steps:
+        summary["at_steps"] = {"steps": list(suite.report_steps), "rule": AT_STEPS_RULE, "results": steps}
     return summary

@@ -265,6 +265,81 @@ def time_rows(
     return ["env", "success", "unit", *methods, *(f"{a} / {b}" for a, b in pairs)], rows
 
 
+def _steps_label(step: str) -> str:
+    return format_amount(float(step), "steps")
+
+
+def at_steps_note(summary: Mapping[str, Any]) -> str:
+    """
+    The sentence above the "at steps" table (:func:`at_steps_rows`).
+
+    :param summary: an aggregate with ``at_steps``
+    """
+    steps = " and ".join(_steps_label(str(step)) for step in summary["at_steps"]["steps"])
+    return (
+        f"Evaluations at {steps} env steps: mean over seeds [95% bootstrap interval], '(k/n)' where only k of the cell's "
+        "n runs have that evaluation (stopped early or not run that far); subgoal error: squared distance of pi^h's "
+        "planned subgoals to the oracle's on the evaluation states (`subgoal_mse`, mean over seeds), with the "
+        "straight-line midpoint (s + g) / 2's on the same states; train ms / step: training wall-clock without "
+        "evaluation per env step up to the last of these steps (env and gradient steps together)."
+    )
+
+
+def at_steps_rows(summary: Mapping[str, Any], digits: int = 2) -> tuple[list[str], list[list[str]]]:
+    """
+    The "at steps" table of an aggregate (issue 11's ablation: success at 10k and 20k, the planner's subgoal
+    error, the cost of a step): a row per env and method, a column per success metric and step, per step for
+    the subgoal error, and the training ms per env step at the last step.
+
+    :param summary: an aggregate with ``at_steps`` (without: no rows)
+    :param digits: decimals
+    :return: (header, rows) of text cells
+    """
+    block = summary.get("at_steps")
+    if not block:
+        return [], []
+    steps = [str(step) for step in block["steps"]]
+    results = block["results"]
+    metrics = [metric for metric in summary["metrics"] if metric.startswith("success_")]
+    with_subgoals = any(
+        "subgoal_mse" in cell for by_method in results.values() for cells in by_method.values() for cell in cells.values()
+    )
+
+    def text(cell: Mapping[str, Any], metric: str) -> str:
+        value = cell.get(metric)
+        if value is None:
+            return "n/a"
+        seeds = f" ({value['n_seeds']}/{cell['n_runs']})" if value["n_seeds"] < cell["n_runs"] else ""
+        return format_cell(value, digits) + seeds
+
+    header = ["env", "method"]
+    header += [f"{task_label(metric)} at {_steps_label(step)}" for metric in metrics for step in steps]
+    if with_subgoals:
+        header += [f"subgoal error at {_steps_label(step)} (midpoint)" for step in steps]
+    header.append(f"train ms / step (to {_steps_label(steps[-1])})")
+    rows = []
+    for env in sorted(results):
+        for method in sorted(results[env]):
+            cells = results[env][method]
+            row = [short_env(env), method]
+            row += [text(cells[step], metric) if step in cells else "n/a" for metric in metrics for step in steps]
+            if with_subgoals:
+                for step in steps:
+                    planned = cells.get(step, {}).get("subgoal_mse")
+                    midpoint = cells.get(step, {}).get("subgoal_mse_midpoint")
+                    if planned is None:
+                        row.append("n/a")
+                    else:
+                        row.append(
+                            f"{planned['mean']:.{digits}f}"
+                            + (f" ({midpoint['mean']:.{digits}f})" if midpoint is not None else "")
+                        )
+            clock = cells.get(steps[-1], {}).get("train_ms_per_step")
+            row.append("n/a" if clock is None else f"{clock['mean']:.1f}")
+            rows.append(row)
+    return header, rows
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
     """
     A Markdown table.
@@ -281,8 +356,9 @@ def format_table(
     aggregates: Sequence[Mapping[str, Any]], digits: int = 2, ratios: Sequence[tuple[str, str]] | None = None
 ) -> str:
     """
-    Markdown tables of aggregates: per suite, the final evaluation (:func:`final_rows`) and, where
-    measured, the time to solve with the ratios (:func:`time_rows`). Archived suite versions are
+    Markdown tables of aggregates: per suite, the final evaluation (:func:`final_rows`), where
+    measured the time to solve with the ratios (:func:`time_rows`), and for suites with ``report_steps``
+    the evaluations at those steps (:func:`at_steps_rows`). Archived suite versions are
     labelled as such (:func:`heading`).
 
     :param aggregates: contents of ``aggregate.json`` files (:func:`load_aggregate` adds the labels)
@@ -299,6 +375,9 @@ def format_table(
             lines += [TIME_NOTE, "", *markdown_table(header, rows), ""]
         elif not summary.get("archived"):
             lines += ["No time to solve: the runs' evaluations.csv files are not part of this aggregate.", ""]
+        header, rows = at_steps_rows(summary, digits)
+        if rows:
+            lines += [at_steps_note(summary), "", *markdown_table(header, rows), ""]
     return "\n".join(lines)
 
 

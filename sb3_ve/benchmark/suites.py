@@ -199,6 +199,9 @@ class Suite:
     :param saveable: whether ``--save-results`` may commit its results (False for test suites)
     :param solve_thresholds: success rates whose first crossing is the time to solve
     :param ratios: (method, baseline) pairs whose time-to-solve ratio the aggregate reports
+    :param report_steps: env steps whose evaluations the aggregate and the tables also report over seeds (success,
+        the planner's subgoal error beside its midpoint baseline, training ms per env step), e.g. issue 11's
+        ablation at 10k and 20k; empty: none. Reporting only: runs do not depend on it
     """
 
     name: str
@@ -219,8 +222,11 @@ class Suite:
     saveable: bool = True
     solve_thresholds: tuple[float, ...] = SOLVE_THRESHOLDS
     ratios: tuple[tuple[str, str], ...] = (("ve", "sac_her"),)
+    report_steps: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(not isinstance(step, int) or step <= 0 for step in self.report_steps):
+            raise ValueError(f"Suite {self.name!r}: report_steps must be positive env step counts, got {self.report_steps}.")
         envs = set(self.envs)
         for name, mapping in (
             ("timesteps", self.timesteps),
@@ -317,6 +323,7 @@ SUITES: dict[str, Suite] = {
             method_seeds={_U: {"sac_her": (0, 1, 2, 3, 4), "ve": (0, 1, 2, 3, 4)}},
             stop_when={env: HARDEST_SOLVED for env in _POINT_MAZES[1:]},
             version=2,
+            report_steps=(10_000, 20_000),
             ratios=(
                 *_RATIOS,
                 ("ve_subgoal_freq2", "sac_her"),
@@ -352,6 +359,7 @@ SUITES: dict[str, Suite] = {
             hyperparams=CPU_SCALE,
             version=1,
             ratios=(("ve", "sac_her"), ("ve", "ve_v01")),
+            report_steps=(10_000, 20_000),
         ),
         Suite(
             "planner-s",
@@ -366,6 +374,7 @@ SUITES: dict[str, Suite] = {
             hyperparams=CPU_SCALE,
             version=1,
             ratios=(("ve", "ve_v01"),),
+            report_steps=(20_000, 40_000, 60_000),
         ),
         Suite(
             "antmaze-u",
