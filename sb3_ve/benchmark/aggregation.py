@@ -1,5 +1,5 @@
 """
-Metrics over seeds: final values with bootstrap intervals, time to solve with censoring, ratios, evaluations at given steps.
+Metrics over seeds: final values, time to solve with censoring, ratios, evaluations at given steps.
 
 Final values: per env, method and metric the mean over seeds of each run's last evaluation, with a
 95 % percentile-bootstrap interval of the mean (:func:`bootstrap_ci`). A run stopped early by its
