@@ -275,7 +275,8 @@ def at_steps_note(summary: Mapping[str, Any]) -> str:
 
     :param summary: an aggregate with ``at_steps``
     """
-    steps = " and ".join(_steps_label(str(step)) for step in summary["at_steps"]["steps"])
+    labels = [_steps_label(str(step)) for step in summary["at_steps"]["steps"]]
+    steps = " and ".join(labels) if len(labels) <= 2 else f"{', '.join(labels[:-1])} and {labels[-1]}"
     return (
         f"Evaluations at {steps} env steps: mean over seeds [95% bootstrap interval], '(k/n)' where only k of the cell's "
         "n runs have that evaluation (stopped early or not run that far); subgoal error: squared distance of pi^h's "
