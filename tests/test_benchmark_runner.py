@@ -278,6 +278,7 @@ def test_methods_list():
         "ve_laplace",
         "ve_hindsight",
         "ve_action_repeat4",
+        "sac_her_action_repeat4",
         "ve_v01",
         "ve_subgoal_freq2",
         "ve_n_step5",

@@ -126,6 +126,12 @@ METHODS: dict[str, Method] = {
             "VESAC on the U maze with 4 simulation steps per env step (75-step episodes)",
         ),
         Method(
+            "sac_her_action_repeat4",
+            "sac",
+            {"env_kwargs": {"action_repeat": 4, "max_episode_steps": 75}},
+            "SB3 SAC + HerReplayBuffer on the same 4-step env (ve_action_repeat4's baseline: the horizon helps every critic)",
+        ),
+        Method(
             "ve_v01",
             "vesac",
             {
@@ -272,7 +278,8 @@ _ALL_METHODS = ("sac_her", "ve", "ve_uniform", "ve_no_imitation", "ve_oracle", "
 #: n-step returns for both VE and SAC + HER (issue 11's critic)
 _U_METHODS = (*_ALL_METHODS, "ve_subgoal_freq2", "ve_n_step5", "sac_her_n_step5")
 _U = "sb3_ve/PointMaze-U-v0"
-#: the planner suites' methods: VESAC, each planner switch set back, the oracle's upper bound, SAC + HER
+#: the planner suites' methods: VESAC, each planner switch set back, the oracle's upper bound, SAC + HER (also on the
+#: 4-step env of ve_action_repeat4, whose shorter horizon helps any critic)
 _PLANNER_METHODS = (
     "ve",
     "ve_random_candidates",
@@ -284,6 +291,7 @@ _PLANNER_METHODS = (
     "ve_v01",
     "ve_oracle",
     "sac_her",
+    "sac_her_action_repeat4",
 )
 #: time-to-solve ratios the suites report: VE against each baseline, and against its oracle-subgoal upper bound
 #: (how far the planner is from the oracle's subgoals, issue 11)
@@ -358,7 +366,7 @@ SUITES: dict[str, Suite] = {
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
             version=1,
-            ratios=(("ve", "sac_her"), ("ve", "ve_v01")),
+            ratios=(("ve", "sac_her"), ("ve", "ve_v01"), ("ve_action_repeat4", "sac_her_action_repeat4")),
             report_steps=(10_000, 20_000),
         ),
         Suite(
