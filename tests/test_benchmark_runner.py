@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -72,6 +73,27 @@ def test_suites_build_their_matrices():
     assert {spec.timesteps for spec in smoke} == {123} and all(s.hyperparams["n_timesteps"] == 123 for s in smoke)
     assert all(spec.hyperparams["policy_kwargs"] == {"net_arch": [32, 32]} for spec in smoke)
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
+
+
+def test_horizon_switch_has_its_baseline_on_the_same_env():
+    """
+    planner-u's ve_action_repeat4 and sac_her_action_repeat4 make the same 4-step env, and differ from ve and sac_her
+    only there (the horizon switch is measured against SAC + HER on its own env).
+    """
+    specs = {spec.method: spec for spec in build_matrix(get_suite("planner-u"), seeds=[0])}
+    four_step = {"action_repeat": 4, "max_episode_steps": 75}
+    assert specs["ve_action_repeat4"].hyperparams["env_kwargs"] == four_step
+    assert specs["sac_her_action_repeat4"].hyperparams["env_kwargs"] == four_step
+    for method, plain in (("ve_action_repeat4", "ve"), ("sac_her_action_repeat4", "sac_her")):
+        assert specs[method].algo == specs[plain].algo
+        assert {k: v for k, v in specs[method].hyperparams.items() if k != "env_kwargs"} == {
+            k: v for k, v in specs[plain].hyperparams.items() if k != "env_kwargs"
+        }
+    assert ("ve_action_repeat4", "sac_her_action_repeat4") in get_suite("planner-u").ratios
+    # the 4-step env covers the plain env's 300 simulation steps per episode
+    env = gym.make(U_MAZE, **four_step)
+    assert env.spec.max_episode_steps * env.unwrapped.action_repeat == gym.make(U_MAZE).spec.max_episode_steps
+    env.close()
 
 
 def test_pointmaze_suite_has_the_issue_budgets():
