@@ -298,6 +298,7 @@ def test_methods_list():
         "ve_mean_baseline",
         "ve_softmax",
         "ve_laplace",
+        "ve_trajectory_only",
         "ve_hindsight",
         "ve_action_repeat4",
         "sac_her_action_repeat4",

@@ -114,6 +114,12 @@ METHODS: dict[str, Method] = {
         ),
         Method("ve_laplace", "vesac", {"subgoal_distribution": "laplace"}, "VESAC with the authors' Laplace pi^h"),
         Method(
+            "ve_trajectory_only",
+            "vesac",
+            {"n_subgoal_candidates": 0},
+            "VESAC with the trajectory candidates alone, no random buffer states (issue 12's cheaper step)",
+        ),
+        Method(
             "ve_hindsight",
             "vesac",
             {"subgoal_objective": "hindsight"},
@@ -286,6 +292,7 @@ _PLANNER_METHODS = (
     "ve_mean_baseline",
     "ve_softmax",
     "ve_laplace",
+    "ve_trajectory_only",
     "ve_hindsight",
     "ve_action_repeat4",
     "ve_v01",
