@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -254,9 +255,13 @@ def test_smoke_suite_runs_and_resumes(tmp_path, capsys):
     # the command line of the process that ran the suite (under xdist a worker's, not pytest's)
     assert result["benchmark_command"] == shlex.join(getattr(sys, "orig_argv", sys.argv))
     assert result["git"]["commit"] and result["spec"]["seed"] == 1
+    # the machine it trained on, to read its seconds by (another sitting may get another VM)
+    assert result["machine"]["cpu"] and result["machine"]["cpus"] == os.cpu_count()
+    assert len(result["machine"]["load_average"]) == 3
     meta = json.loads((suite_dir / "meta.json").read_text())
     assert meta["versions"]["packages"]["stable-baselines3"] and meta["command"] and meta["failures"] == []
     assert meta["runs"]["runs/sb3_ve-PointMaze-U-v0/ve/seed_1"]["commit"] == result["git"]["commit"]
+    assert meta["runs"]["runs/sb3_ve-PointMaze-U-v0/ve/seed_1"]["cpu"] == result["machine"]["cpu"]
 
     # the CLI on a finished matrix: nothing to do, nothing rewritten; then the Markdown table
     main(["--suite", "smoke", "--out", str(tmp_path), "--jobs", "1", "--no-plots"])

@@ -260,7 +260,8 @@ def execute_run(spec: RunSpec, run_folder: str | Path) -> dict[str, Any]:
     :param run_folder: its folder
     :return: the result: the spec's fields, ``run_dir`` (relative to ``run_folder``), ``final`` (last
         evaluation row), ``wall_time_s`` (the process), ``train_time_s`` (training without
-        evaluation, at the last evaluation), ``stopped_early`` (None or the stop), ``command``, ``spec``
+        evaluation, at the last evaluation), ``stopped_early`` (None or the stop), ``command``, ``spec``,
+        ``machine`` (:func:`machine_info`)
     :raises RuntimeError: if training fails (the end of ``train.log`` is in the message)
     """
     yaml = require("yaml")
@@ -304,7 +305,31 @@ def execute_run(spec: RunSpec, run_folder: str | Path) -> dict[str, Any]:
         "stopped_early": json.loads(stop_file.read_text()) if stop_file.is_file() else None,
         "command": shlex.join(command),
         "spec": asdict(spec),
+        "machine": machine_info(),
     }
+
+
+def machine_info() -> dict[str, Any]:
+    """
+    The machine a run trained on, for reading its seconds: wall-clock times compare only between runs of one
+    kind of machine and load (a later sitting may get another VM).
+
+    :return: ``cpu`` (the CPU model, from ``/proc/cpuinfo`` where there is one), ``cpus`` (logical CPUs),
+        ``platform`` and ``load_average`` (1, 5 and 15 minutes, taken when the run ends: the 15-minute value
+        tells how many processes shared the machine; None where the OS has none)
+    """
+    cpu = platform.processor() or platform.machine()
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    try:
+        load: list[float] | None = [round(value, 2) for value in os.getloadavg()]
+    except OSError:
+        load = None
+    return {"cpu": cpu, "cpus": os.cpu_count(), "platform": platform.platform(), "load_average": load}
 
 
 def _ray_task(spec_fields: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
@@ -637,6 +662,7 @@ def _run_provenance(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             "dirty": (result.get("git") or {}).get("dirty"),
             "command": result.get("benchmark_command"),
             "finished": result.get("finished"),
+            "cpu": (result.get("machine") or {}).get("cpu"),
         }
         for result in sorted(results, key=lambda r: r["run_key"])
     }
