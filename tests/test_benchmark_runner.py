@@ -97,6 +97,21 @@ def test_horizon_switch_has_its_baseline_on_the_same_env():
     env.close()
 
 
+def test_target_rate_switch_has_its_baseline_with_the_same_tau():
+    """
+    planner-u's ve_tau02 and sac_her_tau02 set tau to 0.02 (the hyperparameter files' 5e-3 otherwise) and differ from
+    ve and sac_her only there.
+    """
+    specs = {spec.method: spec for spec in build_matrix(get_suite("planner-u"), seeds=[0])}
+    for method, plain in (("ve_tau02", "ve"), ("sac_her_tau02", "sac_her")):
+        assert specs[method].algo == specs[plain].algo
+        assert specs[method].hyperparams["tau"] == 0.02 and specs[plain].hyperparams["tau"] == 0.005
+        assert {k: v for k, v in specs[method].hyperparams.items() if k != "tau"} == {
+            k: v for k, v in specs[plain].hyperparams.items() if k != "tau"
+        }
+    assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
+
+
 def test_pointmaze_suite_has_the_issue_budgets():
     """
     Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL, issue 12's
@@ -308,6 +323,8 @@ def test_methods_list():
         "ve_action_repeat4",
         "sac_her_action_repeat4",
         "ve_v01",
+        "ve_tau02",
+        "sac_her_tau02",
         "ve_subgoal_freq2",
         "ve_n_step5",
         "sac_her_n_step5",

@@ -137,6 +137,15 @@ METHODS: dict[str, Method] = {
             {"env_kwargs": {"action_repeat": 4, "max_episode_steps": 75}},
             "SB3 SAC + HerReplayBuffer on the same 4-step env (ve_action_repeat4's baseline: the horizon helps every critic)",
         ),
+        # the critic's propagation rate (issue 11): a 1-step target moves |V| about one step per 1/tau updates, so
+        # at tau=5e-3 10k updates reach ~50 steps of the ~140-step hardest U task; tau=0.02 reaches ~200
+        Method(
+            "ve_tau02",
+            "vesac",
+            {"tau": 0.02},
+            "VESAC with tau=0.02 (4x faster target critics, and prior: VESAC soft-updates both with tau)",
+        ),
+        Method("sac_her_tau02", "sac", {"tau": 0.02}, "SB3 SAC + HerReplayBuffer with tau=0.02 (ve_tau02's baseline)"),
         Method(
             "ve_v01",
             "vesac",
@@ -296,9 +305,11 @@ _PLANNER_METHODS = (
     "ve_hindsight",
     "ve_action_repeat4",
     "ve_v01",
+    "ve_tau02",
     "ve_oracle",
     "sac_her",
     "sac_her_action_repeat4",
+    "sac_her_tau02",
 )
 #: time-to-solve ratios the suites report: VE against each baseline, and against its oracle-subgoal upper bound
 #: (how far the planner is from the oracle's subgoals, issue 11)
@@ -373,7 +384,12 @@ SUITES: dict[str, Suite] = {
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
             version=1,
-            ratios=(("ve", "sac_her"), ("ve", "ve_v01"), ("ve_action_repeat4", "sac_her_action_repeat4")),
+            ratios=(
+                ("ve", "sac_her"),
+                ("ve", "ve_v01"),
+                ("ve_action_repeat4", "sac_her_action_repeat4"),
+                ("ve_tau02", "sac_her_tau02"),
+            ),
             report_steps=(10_000, 20_000),
         ),
         Suite(
