@@ -110,6 +110,8 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
             k: v for k, v in specs[plain].hyperparams.items() if k != "tau"
         }
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
+    # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
+    assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005
 
 
 def test_pointmaze_suite_has_the_issue_budgets():
@@ -325,6 +327,7 @@ def test_methods_list():
         "ve_v01",
         "ve_tau02",
         "sac_her_tau02",
+        "ve_critic_tau02",
         "ve_subgoal_freq2",
         "ve_n_step5",
         "sac_her_n_step5",

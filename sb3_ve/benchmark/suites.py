@@ -147,6 +147,12 @@ METHODS: dict[str, Method] = {
         ),
         Method("sac_her_tau02", "sac", {"tau": 0.02}, "SB3 SAC + HerReplayBuffer with tau=0.02 (ve_tau02's baseline)"),
         Method(
+            "ve_critic_tau02",
+            "vesac",
+            {"tau": 0.02, "prior_tau": 0.005},
+            "VESAC with tau=0.02 for the target critics only (prior_tau=5e-3: the prior as slow as by default)",
+        ),
+        Method(
             "ve_v01",
             "vesac",
             {
@@ -306,6 +312,7 @@ _PLANNER_METHODS = (
     "ve_action_repeat4",
     "ve_v01",
     "ve_tau02",
+    "ve_critic_tau02",
     "ve_oracle",
     "sac_her",
     "sac_her_action_repeat4",

@@ -144,7 +144,8 @@ class VESAC(SAC):
     :param buffer_size: Size of the replay buffer (paper: 1e6)
     :param learning_starts: Random-action steps before learning (authors' code: 10k)
     :param batch_size: Minibatch size (paper: 2048 for AntMaze; scale it down on a CPU)
-    :param tau: Polyak coefficient of target critics and target actor (paper: 5e-3)
+    :param tau: Polyak coefficient of the target critics, and of the target actor (the prior) unless
+        ``prior_tau`` is given (paper: 5e-3 for both)
     :param gamma: Discount factor (paper: 0.99)
     :param train_freq: Update the model every ``train_freq`` steps
     :param gradient_steps: Gradient steps per rollout (-1: as many as env steps)
@@ -165,6 +166,9 @@ class VESAC(SAC):
     :param stats_window_size: Window size of the rollout logging
     :param imitation_coef: alpha of Eq. 9, the weight of the KL imitation term (paper: 0.1;
         0 disables imitation)
+    :param prior_tau: Polyak coefficient of the prior pi_prior, the target actor of Eq. 9 (§5.1); None
+        (default): ``tau``, one coefficient for critics and prior as in the paper. A separate value
+        tells the critic's propagation rate apart from the prior's (the ``planner-u`` suite's ``ve_critic_tau02``)
     :param n_subgoals: k, the number of subgoals (Eq. 6; paper: 1, k in {1, 2} studied)
     :param subgoal_p_norm: p of the distance d = ||v(s, {sg}_k, g)||_p (Eq. 7; paper: inf; 1, 2, inf)
     :param n_subgoal_samples: subgoals drawn from pi^h per row for the KL term (App. G: 10). The
@@ -271,6 +275,7 @@ class VESAC(SAC):
         use_sde_at_warmup: bool = False,
         stats_window_size: int = 100,
         imitation_coef: float = 0.1,
+        prior_tau: float | None = None,
         n_subgoals: int = 1,
         subgoal_p_norm: float = math.inf,
         n_subgoal_samples: int = 2,
@@ -336,6 +341,8 @@ class VESAC(SAC):
             raise ValueError(f"subgoal_train_freq must be >= 1 (pi^h trains every n-th step), got {subgoal_train_freq}.")
         if subgoal_temperature is None:
             subgoal_temperature = DEFAULT_SUBGOAL_TEMPERATURES[subgoal_weighting]
+        if prior_tau is not None and not 0.0 <= prior_tau <= 1.0:
+            raise ValueError(f"prior_tau (the prior's polyak coefficient) must be in [0, 1] or None (= tau), got {prior_tau}.")
         if imitation_coef < 0 or subgoal_temperature <= 0:
             raise ValueError("imitation_coef must be >= 0 and subgoal_temperature > 0.")
         if value_bounds is not None and not value_bounds[0] < value_bounds[1]:
@@ -344,6 +351,7 @@ class VESAC(SAC):
             raise ValueError("VESAC's KL term (Eq. 9) needs diagonal Gaussian actors: gSDE (use_sde=True) is not supported.")
 
         self.imitation_coef = imitation_coef
+        self.prior_tau = prior_tau
         self.n_subgoals = n_subgoals
         self.subgoal_p_norm = float(subgoal_p_norm)
         self.n_subgoal_samples = n_subgoal_samples
@@ -594,7 +602,8 @@ class VESAC(SAC):
             if gradient_step % self.target_update_interval == 0:
                 soft_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
                 polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
-                soft_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                prior_tau = self.tau if self.prior_tau is None else self.prior_tau
+                soft_update(self.actor.parameters(), self.actor_target.parameters(), prior_tau)
 
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
