@@ -76,6 +76,12 @@ def test_suites_build_their_matrices():
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
 
 
+def _assert_differs_only_in(spec, plain, key: str) -> None:
+    """spec runs plain's algorithm with plain's hyperparameters but for ``key``."""
+    assert spec.algo == plain.algo
+    assert {k: v for k, v in spec.hyperparams.items() if k != key} == {k: v for k, v in plain.hyperparams.items() if k != key}
+
+
 def test_horizon_switch_has_its_baseline_on_the_same_env():
     """
     planner-u's ve_action_repeat4 and sac_her_action_repeat4 make the same 4-step env, and differ from ve and sac_her
@@ -86,10 +92,7 @@ def test_horizon_switch_has_its_baseline_on_the_same_env():
     assert specs["ve_action_repeat4"].hyperparams["env_kwargs"] == four_step
     assert specs["sac_her_action_repeat4"].hyperparams["env_kwargs"] == four_step
     for method, plain in (("ve_action_repeat4", "ve"), ("sac_her_action_repeat4", "sac_her")):
-        assert specs[method].algo == specs[plain].algo
-        assert {k: v for k, v in specs[method].hyperparams.items() if k != "env_kwargs"} == {
-            k: v for k, v in specs[plain].hyperparams.items() if k != "env_kwargs"
-        }
+        _assert_differs_only_in(specs[method], specs[plain], "env_kwargs")
     assert ("ve_action_repeat4", "sac_her_action_repeat4") in get_suite("planner-u").ratios
     # the 4-step env covers the plain env's 300 simulation steps per episode
     env = gym.make(U_MAZE, **four_step)
@@ -104,11 +107,8 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
     """
     specs = {spec.method: spec for spec in build_matrix(get_suite("planner-u"), seeds=[0])}
     for method, plain in (("ve_tau02", "ve"), ("sac_her_tau02", "sac_her")):
-        assert specs[method].algo == specs[plain].algo
         assert specs[method].hyperparams["tau"] == 0.02 and specs[plain].hyperparams["tau"] == 0.005
-        assert {k: v for k, v in specs[method].hyperparams.items() if k != "tau"} == {
-            k: v for k, v in specs[plain].hyperparams.items() if k != "tau"
-        }
+        _assert_differs_only_in(specs[method], specs[plain], "tau")
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
     # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
     assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005

@@ -69,24 +69,24 @@ def test_soft_update_is_sb3s_polyak_update():
 
     model = small_vesac(tau=0.25)
     model.learn(64)
-    nets = {"critic": (model.critic, model.critic_target), "actor": (model.actor, model.actor_target)}
-    before = {name: [t.detach().clone() for t in target.parameters()] for name, (_, target) in nets.items()}
+    _assert_one_step_moves_targets_by(model, critic_rate=0.25, prior_rate=0.25)
+
+
+def _assert_one_step_moves_targets_by(model: VESAC, critic_rate: float, prior_rate: float) -> None:
+    """One gradient step moves the target critic by critic_rate and the target actor (the prior) by prior_rate."""
+    nets = {"critic": (critic_rate, model.critic, model.critic_target), "prior": (prior_rate, model.actor, model.actor_target)}
+    before = {name: [t.detach().clone() for t in target.parameters()] for name, (_, _, target) in nets.items()}
     model.train(gradient_steps=1, batch_size=32)
-    for name, (online, target) in nets.items():
+    for name, (rate, online, target) in nets.items():
         for old, new, param in zip(before[name], target.parameters(), online.parameters(), strict=True):
-            th.testing.assert_close(new, 0.75 * old + 0.25 * param.detach(), rtol=1e-5, atol=1e-6)
+            th.testing.assert_close(new, (1 - rate) * old + rate * param.detach(), rtol=1e-5, atol=1e-6)
 
 
 def test_prior_tau_sets_the_priors_soft_update_apart_from_the_critics(tmp_path):
     """prior_tau moves the target actor (the prior of Eq. 9) by its own coefficient; the critic keeps tau; saved."""
     model = small_vesac(tau=0.25, prior_tau=0.5)
     model.learn(64)
-    nets = {0.25: (model.critic, model.critic_target), 0.5: (model.actor, model.actor_target)}
-    before = {rate: [t.detach().clone() for t in target.parameters()] for rate, (_, target) in nets.items()}
-    model.train(gradient_steps=1, batch_size=32)
-    for rate, (online, target) in nets.items():
-        for old, new, param in zip(before[rate], target.parameters(), online.parameters(), strict=True):
-            th.testing.assert_close(new, (1 - rate) * old + rate * param.detach(), rtol=1e-5, atol=1e-6)
+    _assert_one_step_moves_targets_by(model, critic_rate=0.25, prior_rate=0.5)
     model.save(tmp_path / "model")
     assert VESAC.load(tmp_path / "model").prior_tau == 0.5
     with pytest.raises(ValueError, match="prior_tau"):
