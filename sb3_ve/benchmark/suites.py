@@ -153,6 +153,13 @@ METHODS: dict[str, Method] = {
             "VESAC with tau=0.02 for the target critics only (prior_tau=5e-3: the prior as slow as by default)",
         ),
         Method(
+            "ve_oracle_tau02",
+            "vesac",
+            {"subgoal_source": "oracle", "tau": 0.02},
+            "VESAC imitating oracle subgoals with tau=0.02 (ve_tau02's upper bound: the planner against the oracle at "
+            "the same target rate)",
+        ),
+        Method(
             "ve_v01",
             "vesac",
             {
@@ -314,6 +321,7 @@ _PLANNER_METHODS = (
     "ve_tau02",
     "ve_critic_tau02",
     "ve_oracle",
+    "ve_oracle_tau02",
     "sac_her",
     "sac_her_action_repeat4",
     "sac_her_tau02",
@@ -396,14 +404,15 @@ SUITES: dict[str, Suite] = {
                 ("ve", "ve_v01"),
                 ("ve_action_repeat4", "sac_her_action_repeat4"),
                 ("ve_tau02", "sac_her_tau02"),
+                ("ve_tau02", "ve_oracle_tau02"),
             ),
             report_steps=(10_000, 20_000),
         ),
         Suite(
             "planner-s",
-            "today's planner against sb3-ve 0.1's on the point-mass S maze (issue 11)",
+            "today's planner against sb3-ve 0.1's on the point-mass S maze, and tau=0.02 there (issue 11)",
             ("sb3_ve/PointMaze-S-v0",),
-            ("ve", "ve_v01"),
+            ("ve", "ve_v01", "ve_tau02", "sac_her_tau02"),
             (0, 1, 2),
             {"sb3_ve/PointMaze-S-v0": 60_000},
             ("success_hardest", "success_random"),
@@ -411,7 +420,7 @@ SUITES: dict[str, Suite] = {
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
             version=1,
-            ratios=(("ve", "ve_v01"),),
+            ratios=(("ve", "ve_v01"), ("ve_tau02", "ve"), ("ve_tau02", "sac_her_tau02")),
             report_steps=(20_000, 40_000, 60_000),
         ),
         Suite(
