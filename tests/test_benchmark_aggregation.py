@@ -14,6 +14,7 @@ from sb3_ve.benchmark import (
     at_steps,
     censored_median,
     find_aggregates,
+    format_cell,
     format_ratio,
     format_table,
     format_time_cell,
@@ -78,7 +79,7 @@ def test_censored_median_rule():
 def test_ratio_of_medians_with_censoring():
     """VE / SAC + HER: a number where both medians are reached, a bound where one is not, undefined where neither is."""
     equal = ratio_of_medians([10.0, 10.0, 10.0], [20.0, 20.0, 20.0])
-    assert equal == {"ratio": 0.5, "relation": "=", "ci95": [0.5, 0.5]}
+    assert equal == {"ratio": 0.5, "relation": "=", "ci95": [0.5, 0.5], "n_seeds": [3, 3]}
     spread = ratio_of_medians([10.0, 12.0, 14.0], [20.0, 30.0, 40.0])
     assert spread["ratio"] == pytest.approx(0.4) and spread["ci95"][0] <= 0.4 <= spread["ci95"][1]
     assert spread["ci95"][0] >= 10 / 40 and spread["ci95"][1] <= 14 / 20
@@ -167,6 +168,13 @@ def test_aggregate_and_table_report_time_to_solve_and_early_stops():
     other = format_table([summary], ratios=[("sac_her", "ve")])
     assert "| sac_her / ve |" in other and "ve / sac_her" not in other
     assert format_time_cell(None, "steps") == "n/a"
+    # one seed has no interval: the value and "(1 seed)", never a degenerate "[x, x]"
+    one = aggregate(get_suite("smoke"), [run for run in _results() if run["seed"] == 0])
+    assert format_cell(one["results"][U_MAZE]["ve"]["success_random"]) == "1.00 (1 seed)"
+    reached = one["time_to_solve"]["results"][U_MAZE]["ve"]["success_random"]["0.5"]["steps"]
+    assert format_time_cell(reached, "steps") == "400 (1/1)"
+    ratio = time_to_solve_ratio(one, U_MAZE, "success_random", 0.5, "ve", "sac_her")
+    assert ratio["n_seeds"] == [1, 1] and format_ratio(ratio) == "0.50 (1 seed each)"  # 400 / 800 steps
 
 
 def test_at_steps_averages_the_evaluations_at_exactly_those_steps():

@@ -215,9 +215,9 @@ def ratio_of_medians(
     :param confidence: coverage of the interval
     :param n_resamples: bootstrap resamples (each method's seeds resampled independently)
     :param seed: seed of the resampling
-    :return: ``{"ratio": float | None, "relation": "=" | ">" | "<" | None, "ci95": [low, high]}``:
-        ``relation`` ``">"`` (``"<"``) makes ``ratio`` a lower (upper) bound, None means undefined
-        (neither median reached); an interval end of None is +inf (the method's median not reached)
+    :return: ``{"ratio": float | None, "relation": "=" | ">" | "<" | None, "ci95": [low, high], "n_seeds":
+        [method's, baseline's]}``: ``relation`` ``">"`` (``"<"``) makes ``ratio`` a lower (upper) bound, None means
+        undefined (neither median reached); an interval end of None is +inf (the method's median not reached)
     """
     a, b = _ranked(values), _ranked(baseline)
     if a.size == 0 or b.size == 0:
@@ -252,6 +252,7 @@ def ratio_of_medians(
         "ratio": ratio,
         "relation": relation,
         "ci95": [None if math.isinf(low) else low, None if math.isinf(high) else high],
+        "n_seeds": [int(a.size), int(b.size)],
     }
 
 

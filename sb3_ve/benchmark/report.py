@@ -70,7 +70,8 @@ def load_aggregate(path: str | Path) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------------- cells
 def format_cell(cell: Mapping[str, Any] | None, digits: int = 2, with_seeds: bool = False) -> str:
     """
-    One aggregate cell as ``mean [low, high]`` (95 % bootstrap interval), or ``n/a``.
+    One aggregate cell as ``mean [low, high]`` (95 % bootstrap interval), or ``n/a``; a cell of one seed
+    is ``value (1 seed)``, since resampling one seed gives no interval.
 
     :param cell: an ``aggregate.json`` cell with ``mean``, ``ci95`` and ``n_seeds``, or None
     :param digits: decimals
@@ -79,6 +80,8 @@ def format_cell(cell: Mapping[str, Any] | None, digits: int = 2, with_seeds: boo
     """
     if cell is None:
         return "n/a"
+    if cell.get("n_seeds") == 1:
+        return f"{cell['mean']:.{digits}f} (1 seed)"
     low, high = cell["ci95"]
     text = f"{cell['mean']:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
     return f"{text} ({cell.get('n_seeds', '?')} seeds)" if with_seeds else text
@@ -109,7 +112,8 @@ def format_time_cell(stat: Mapping[str, Any] | None, unit: str) -> str:
         return "n/a"
     low, high = stat["ci95"]
     seeds = f"({stat['n_reached']}/{stat['n_seeds']})"
-    if low is None and high is None:  # no resample reaches it: an interval "[> budget, > budget]" says nothing more
+    # no resample reaches it (an interval "[> budget, > budget]" says nothing more), or one seed (no interval)
+    if (low is None and high is None) or stat["n_seeds"] == 1:
         return f"{format_amount(stat['median'], unit)} {seeds}"
     return f"{format_amount(stat['median'], unit)} [{format_amount(low, unit)}, {format_amount(high, unit)}] {seeds}"
 
@@ -117,7 +121,8 @@ def format_time_cell(stat: Mapping[str, Any] | None, unit: str) -> str:
 def format_ratio(ratio: Mapping[str, Any] | None, digits: int = 2) -> str:
     """
     A ratio of medians: ``0.62 [0.40, 1.10]``; ``> 1.3 [...]`` / ``< 0.5 [...]`` where one median is
-    not reached (the ratio is then a bound); ``n/a`` where neither is; an unbounded end is ``inf``.
+    not reached (the ratio is then a bound); ``n/a`` where neither is; an unbounded end is ``inf``; no
+    interval, ``(1 seed each)``, where both sides have one seed.
 
     :param ratio: a :func:`~sb3_ve.benchmark.aggregation.ratio_of_medians` result, or None
     :param digits: decimals
@@ -128,6 +133,8 @@ def format_ratio(ratio: Mapping[str, Any] | None, digits: int = 2) -> str:
         return "n/a (neither reaches it)"
     low, high = ratio["ci95"]
     interval = "[" + ", ".join("inf" if end is None else f"{end:.{digits}f}" for end in (low, high)) + "]"
+    if ratio.get("n_seeds") == [1, 1]:  # resampling one seed per side gives no interval
+        interval = "(1 seed each)"
     if ratio["ratio"] is None:
         return f"{ratio['relation']} ? {interval}"
     prefix = "" if ratio["relation"] == "=" else f"{ratio['relation']} "
@@ -186,6 +193,7 @@ def final_note(summary: Mapping[str, Any]) -> str:
     return (
         f"Final evaluation after {', '.join(f'{t:,}' for t in steps)} env steps; mean over "
         f"{'/'.join(map(str, seeds))} seeds [95% bootstrap interval]"
+        + ("; '(1 seed)': a single seed, which has no interval" if 1 in seeds else "")
         + (
             "; 'stopped early k/n': k of the n seeds met the suite's early-stop rule and count with their last evaluation"
             if stopped
@@ -310,8 +318,10 @@ def at_steps_rows(summary: Mapping[str, Any], digits: int = 2) -> tuple[list[str
         value = cell.get(metric)
         if value is None:
             return "n/a"
-        seeds = f" ({value['n_seeds']}/{cell['n_runs']})" if value["n_seeds"] < cell["n_runs"] else ""
-        return format_cell(value, digits) + seeds
+        if value["n_seeds"] < cell["n_runs"]:  # (k/n): k of the n runs were evaluated at this step
+            body = f"{value['mean']:.{digits}f}" if value["n_seeds"] == 1 else format_cell(value, digits)
+            return f"{body} ({value['n_seeds']}/{cell['n_runs']})"
+        return format_cell(value, digits)
 
     header = ["env", "method"]
     header += [f"{task_label(metric)} at {_steps_label(step)}" for metric in metrics for step in steps]
