@@ -49,8 +49,8 @@ each: VESAC ~49 env steps/s there against ~22 at batch 256, SB3 SAC+HER ~131 and
   40k steps, evaluation every 5k steps (a U-maze budget); cross-side, random and hardest-task
   success, 100 random, 10 hardest and 100 cross-side episodes;
 * ``planner-u``: point-mass U, 20k steps, ``ve``, the 7 planner switches, ``ve_trajectory_only``, ``ve_tau02``,
-  ``ve_critic_tau02``, ``ve_oracle``, ``ve_oracle_tau02``, ``sac_her``, ``sac_her_action_repeat4`` and ``sac_her_tau02`` x 3 seeds,
-  evaluation every 5k steps (50 random-task, 10 hardest-task episodes);
+  ``ve_critic_tau02``, ``ve_oracle``, ``ve_oracle_tau02``, ``sac_her``, ``sac_her_action_repeat4`` and
+  ``sac_her_tau02`` x 3 seeds, evaluation every 5k steps (50 random-task, 10 hardest-task episodes);
 * ``planner-s``: point-mass S, 60k steps, ``ve``, ``ve_v01``, ``ve_tau02`` and ``sac_her_tau02`` x 3 seeds, evaluation
   every 10k steps;
 * ``antmaze-u``: AntMaze U with full-state goals, ``ve`` and ``sac_her`` x 1 seed, 100k steps (v1's
