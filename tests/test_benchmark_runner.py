@@ -395,3 +395,8 @@ def test_invocations_side_by_side_keep_each_others_entries():
     merged = merge_invocations(ours, on_disk)
     assert [entry["command"] for entry in merged] == ["resume", "ours --seeds 3", "other --seeds 4"]
     assert merged[1]["finished"] == "2026-12-17T05:40:00+0000"
+    # the other one finishes first; ours, which read it when it started, must not drop its "finished" when it ends
+    other_done = {**other, "finished": "2026-12-17T05:30:00+0000"}
+    ours_later = [earlier, ours_at_start, other, {"command": "ours 2", "started": "2026-12-17T05:25:00+0000", "finished": "x"}]
+    merged = merge_invocations(ours_later, [earlier, ours_at_start, other_done])
+    assert [entry.get("finished") for entry in merged] == [earlier["finished"], None, other_done["finished"], "x"]

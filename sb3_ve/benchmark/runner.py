@@ -644,10 +644,15 @@ def merge_invocations(ours: Sequence[Mapping[str, Any]], on_disk: Sequence[Mappi
 
     :param ours: this invocation's list (its own entry last)
     :param on_disk: the list in ``meta.json`` now
-    :return: every invocation once (identified by command and start time; ours wins)
+    :return: every invocation once (identified by command and start time): ours wins, but never with a copy that
+        lacks the ``"finished"`` of the other (another invocation side by side, which started before ours and
+        finished meanwhile, is in ours only as it was when ours started)
     """
-    merged = {(entry.get("command"), entry.get("started")): dict(entry) for entry in on_disk}
-    merged.update({(entry.get("command"), entry.get("started")): dict(entry) for entry in ours})
+    merged: dict[tuple[Any, Any], dict[str, Any]] = {}
+    for entry in (*on_disk, *ours):
+        key = (entry.get("command"), entry.get("started"))
+        if key not in merged or "finished" in entry or "finished" not in merged[key]:
+            merged[key] = dict(entry)
     return sorted(merged.values(), key=lambda entry: str(entry.get("started", "")))
 
 
