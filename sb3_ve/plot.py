@@ -4,7 +4,7 @@ Figures of the paper from sb3-ve runs (matplotlib, PNG).
 Usage::
 
     # learning curves (paper Fig. 4): mean over seeds, shaded +- one standard deviation, methods overlaid
-    python -m sb3_ve.plot curves logs/ benchmarks/results/pointmaze/runs --metric success_random --out curves.png
+    python -m sb3_ve.plot curves logs/ benchmarks/results/planner-u/runs --metric success_random --out curves.png
     # task density e(s, .) over the maze for a fixed s (Fig. 5), from a saved VE replay buffer
     python -m sb3_ve.plot density logs/vesac/sb3_ve-PointMaze-U-v0_1/replay_buffer.pkl \\
         --env sb3_ve/PointMaze-U-v0 --out density.png

@@ -264,7 +264,9 @@ def test_archived_v1_aggregates_stay_readable(tmp_path):
     assert "### pointmaze (archived: suite v1, superseded)" in table
     assert "| PointMaze-U-v0 | success_random | 0.71 [0.60, 0.82] | 0.75 [0.74, 0.76] |" in table
     archived = format_table([summary for summary in summaries if summary["archived"]])
-    assert all("(archived: suite v1, superseded)" in line for line in archived.splitlines() if line.startswith("### "))
+    headings = [line for line in archived.splitlines() if line.startswith("### ")]
+    assert all("(archived: suite v1, superseded)" in line or "(archived: suite v2, superseded)" in line for line in headings)
+    assert "### pointmaze (archived: suite v2, superseded)" in headings
     assert find_aggregates(REPO / "benchmarks" / "results", archived=False) == [p for p in files if "archive" not in p.parts]
     broken = tmp_path / "aggregate.json"
     broken.write_text("{not json")

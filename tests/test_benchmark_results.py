@@ -246,9 +246,9 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
     assert "| PointMaze-U-v0 | ve | 400 | 0 | 1 2 | 400 s | 0.2 h (cell) | ccccccc |" in text
     assert not (suite_dir / "meta.json").exists()  # nothing written
 
-    main(["--status", "pointmaze", "--save-results"])  # the committed folder
+    main(["--status", "planner-u", "--save-results"])  # a committed folder
     out = capsys.readouterr().out
-    assert out.startswith("Suite pointmaze (v2) in ") and "| PointMaze-U-v0 | sac_her | 40k | 0 1 2 3 4 | - |" in out
+    assert out.startswith("Suite planner-u (v1) in ") and "| PointMaze-U-v0 | sac_her | 20k | 0 1 2 | - |" in out
     os.makedirs(tmp_path / "old" / "status")
     (tmp_path / "old" / "status" / "meta.json").write_text(json.dumps({"suite_version": 1}))
     with pytest.raises(ValueError, match="version 1, the suite is now version"):

@@ -118,30 +118,39 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
     # planner-s measures the same pair on S, next to ve (the paper's tau) and ve_v01
     s_specs = {spec.method: spec for spec in build_matrix(get_suite("planner-s"), seeds=[0])}
     assert set(s_specs) == {"ve", "ve_v01", "ve_tau02", "sac_her_tau02"}
+    # both planner suites keep the paper's tau, against which the tau cells are switches (the files have 0.02 there)
+    assert s_specs["ve"].hyperparams["tau"] == s_specs["ve_v01"].hyperparams["tau"] == 0.005
+    assert load_hyperparams("vesac", "sb3_ve/PointMaze-S-v0")["tau"] == 0.02
     _assert_differs_only_in(s_specs["ve_tau02"], s_specs["ve"], "tau")
     assert {("ve_tau02", "ve"), ("ve_tau02", "sac_her_tau02")} <= set(get_suite("planner-s").ratios)
 
 
 def test_pointmaze_suite_has_the_issue_budgets():
     """
-    Issue 13's pointmaze: U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL, issue 12's
-    cheaper step, 5-step returns for VE and SAC + HER x 3; evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3;
-    evaluation every 10k; stop once hardest-task success >= 0.8 twice).
+    Issue 13's pointmaze (v3): U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL x 3;
+    evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3; evaluation every 10k; stop once hardest-task success >= 0.8
+    twice); every critic at the point mazes' tau=0.02 of the hyperparameter files.
     """
     suite = get_suite("pointmaze")
+    assert suite.version == 3
     cells = {(env, method): seeds for env, method, seeds in suite.cells()}
     assert cells[U_MAZE, "sac_her"] == cells[U_MAZE, "ve"] == (0, 1, 2, 3, 4)
-    u_methods = ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl", "ve_subgoal_freq2")
-    u_methods += ("ve_n_step5", "sac_her_n_step5")
+    u_methods = ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl")
     for method in u_methods:
         assert cells[U_MAZE, method] == (0, 1, 2), method
+    assert {method for env, method in cells if env == U_MAZE} == {"sac_her", "ve", *u_methods}
     specs = {(spec.env, spec.method, spec.seed): spec for spec in build_matrix(suite)}
     assert len(specs) == 5 + 5 + len(u_methods) * 3 + 3 * (3 + 3)
-    assert specs[U_MAZE, "ve_subgoal_freq2", 0].hyperparams["subgoal_train_freq"] == 2
-    # 5-step returns: VESAC's buffer keeps the suite's virtual goals; SAC + HER's is the VE buffer without them
-    ve_n = specs[U_MAZE, "ve_n_step5", 0].hyperparams
+    assert {spec.hyperparams["tau"] for spec in specs.values() if spec.algo != "gcsl"} == {0.02}
+    # v2's extra U cells stay methods: 5-step returns (VESAC's buffer keeps the suite's virtual goals; SAC + HER's
+    # is the VE buffer without them) and pi^h every second step (VESAC's default since then)
+    extra = {
+        spec.method: spec for spec in build_matrix(suite, ["ve_n_step5", "sac_her_n_step5", "ve_subgoal_freq2"], [U_MAZE], [0])
+    }
+    assert extra["ve_subgoal_freq2"].hyperparams["subgoal_train_freq"] == 2
+    ve_n = extra["ve_n_step5"].hyperparams
     assert ve_n["replay_buffer_kwargs"]["n_steps"] == 5 and ve_n["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
-    sac_n = specs[U_MAZE, "sac_her_n_step5", 0].hyperparams
+    sac_n = extra["sac_her_n_step5"].hyperparams
     assert sac_n["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
     assert sac_n["replay_buffer_kwargs"] == {
         "goal_selection_strategy": "future",
@@ -349,7 +358,7 @@ def test_list_prints_every_matrix(capsys):
     """--list names each env's budget, evaluation frequency, methods x seeds and stop rule."""
     main(["--list"])
     text = capsys.readouterr().out
-    assert "pointmaze (v2)" in text
+    assert "pointmaze (v3)" in text
     assert "PointMaze-U-v0: 40,000 steps, evaluation every 5,000; sac_her x 5, ve x 5, ve_uniform x 3" in text
     assert "PointMaze-W-v0: 150,000 steps, evaluation every 10,000; sac_her x 3, ve x 3; stop once success_hardest >= 0.8" in (
         text

@@ -121,7 +121,9 @@ def test_hyperparameter_files(algo, algo_class, buffer_class):
             continue
         assert set(entry["replay_buffer_kwargs"]) <= buffer_args
         assert entry["replay_buffer_class"] == buffer_class.__name__
-        assert (entry["learning_rate"], entry["gamma"], entry["tau"], entry["buffer_size"]) == (1e-3, 0.99, 0.005, 1_000_000)
+        # tau: the paper's 5e-3, but 0.02 on the point mazes (planner-u and planner-s measured it, for both algorithms)
+        tau = 0.02 if "PointMaze" in env_id else 0.005
+        assert (entry["learning_rate"], entry["gamma"], entry["tau"], entry["buffer_size"]) == (1e-3, 0.99, tau, 1_000_000)
         assert entry["policy_kwargs"]["net_arch"] == [256, 256]
         if algo == "vesac":
             assert (entry["subgoal_learning_rate"], entry["imitation_coef"]) == (1e-4, 0.1)

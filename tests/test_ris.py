@@ -39,7 +39,6 @@ RIS_SETTINGS = {
     "subgoal_distribution": "laplace",
     "subgoal_learning_rate": 1e-4,
     "gamma": 0.99,
-    "tau": 0.005,
 }
 
 
@@ -59,6 +58,8 @@ def test_ris_file_holds_ris_settings_for_valid_vesac_arguments():
         assert env_id in gym.registry and env_id in vesac_ids, env_id
         assert set(entry) - ZOO_KEYS <= constructor, (env_id, set(entry) - ZOO_KEYS - constructor)
         assert {key: entry[key] for key in RIS_SETTINGS} == RIS_SETTINGS, env_id
+        # RIS's tau, but on the point mazes the 0.02 of vesac.yml and sac.yml there (one rate for every critic)
+        assert entry["tau"] == (0.02 if "PointMaze" in env_id else 0.005), env_id
         assert entry["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
         assert set(entry["replay_buffer_kwargs"]) <= buffer_args
         assert entry["replay_buffer_kwargs"] == {"virtual_fraction": 0.4, "virtual_goal_selection": "uniform"}

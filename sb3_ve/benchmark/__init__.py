@@ -32,8 +32,10 @@ a cheaper step, issue 12), and ``ve_tau02`` with ``sac_her_tau02`` (``tau=0.02``
 propagate 4x faster), ``ve_critic_tau02`` (``tau=0.02`` for the critics only, ``prior_tau=5e-3``) and
 ``ve_oracle_tau02`` (``ve_oracle`` at ``tau=0.02``: ``ve_tau02``'s upper bound).
 
-Suites (``pointmaze``, ``stitch-u``, ``antmaze-u``: version 2, the budgets of issue 13; ``planner-u``,
-``planner-s``: version 1), all at the "CPU scale" (:data:`~sb3_ve.benchmark.suites.CPU_SCALE`: batch 128 and
+Suites (``pointmaze``, ``stitch-u``: version 3, the budgets of issue 13 with the point mazes' ``tau=0.02`` of the
+hyperparameter files; ``antmaze-u``: version 2; ``planner-u``, ``planner-s``: version 1, which keep the paper's
+``tau=5e-3``, :data:`~sb3_ve.benchmark.suites.PAPER_TAU_CPU_SCALE`, so that their ``tau`` cells are switches
+against it), all at the "CPU scale" (:data:`~sb3_ve.benchmark.suites.CPU_SCALE`: batch 128 and
 [128, 128] networks instead of the hyperparameter files' 256 and [256, 256]; paper: 2048), because
 they train faster on a CPU (measured with sb3-ve 0.1's defaults on a 2-core VM, one torch thread
 each: VESAC ~49 env steps/s there against ~22 at batch 256, SB3 SAC+HER ~131 and ~60):

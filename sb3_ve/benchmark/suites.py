@@ -12,8 +12,11 @@ results live under ``benchmarks/results/archive/<suite>-v<version>/`` (see :mod:
 
 * version 1 (archived): ``pointmaze`` U 10k and S, W, Pi 15k steps x 3 seeds; ``stitch-u`` 15k x 3
   seeds; ``antmaze-u`` 100k x 1 seed; committed without their runs (aggregates only);
-* version 2: the budgets of issue 13 (below), every finished run's small files committed so that
-  aggregates, time to solve and plots are regenerable from them; ``antmaze-u`` keeps v1's budgets.
+* version 2 (archived): the budgets of issue 13 (below), every finished run's small files committed so that
+  aggregates, time to solve and plots are regenerable from them; ``antmaze-u`` keeps v1's budgets;
+* version 3 (``pointmaze``, ``stitch-u``): v2's budgets with the point mazes' ``tau=0.02`` of the shipped
+  hyperparameter files (v2 ran the paper's 5e-3; ``planner-u`` and ``planner-s`` measured the change), and on U
+  issue 13's matrix without v2's extra cells (``ve_subgoal_freq2``, now ``ve`` itself, and the n-step pair).
 """
 
 from __future__ import annotations
@@ -302,9 +305,6 @@ class Suite:
 
 _POINT_MAZES = tuple(f"sb3_ve/PointMaze-{maze}-v0" for maze in ("U", "S", "W", "Pi"))
 _ALL_METHODS = ("sac_her", "ve", "ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl")
-#: the U maze of ``pointmaze`` also runs the cheaper VESAC step of issue 12 (time to solve in wall-clock) and
-#: n-step returns for both VE and SAC + HER (issue 11's critic)
-_U_METHODS = (*_ALL_METHODS, "ve_subgoal_freq2", "ve_n_step5", "sac_her_n_step5")
 _U = "sb3_ve/PointMaze-U-v0"
 #: the planner suites' methods: VESAC, each planner switch set back, the oracle's upper bound, SAC + HER (also on the
 #: 4-step env of ve_action_repeat4, whose shorter horizon helps any critic)
@@ -336,6 +336,10 @@ CPU_SCALE: dict[str, dict[str, Any]] = {
     "vesac": {"subgoal_net_arch": [128, 128]},
     "ris": {"subgoal_net_arch": [128, 128]},
 }
+
+#: The CPU scale at the paper's tau=5e-3, which the planner suites keep (their committed cells ran with it, before the
+#: point mazes' hyperparameter files took tau=0.02), so that each tau cell is a switch against the paper's rate.
+PAPER_TAU_CPU_SCALE: dict[str, dict[str, Any]] = {**CPU_SCALE, "all": {**CPU_SCALE["all"], "tau": 0.005}}
 #: the early stop of the long ``pointmaze`` budgets (issue 13): hardest-task success >= 0.8 in 2 evaluations
 HARDEST_SOLVED = StopRule("success_hardest", 0.8, 2)
 
@@ -360,19 +364,12 @@ SUITES: dict[str, Suite] = {
             eval_freqs={_U: 5_000},
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
             hyperparams=CPU_SCALE,
-            env_methods={_U: _U_METHODS},
+            env_methods={_U: _ALL_METHODS},
             method_seeds={_U: {"sac_her": (0, 1, 2, 3, 4), "ve": (0, 1, 2, 3, 4)}},
             stop_when={env: HARDEST_SOLVED for env in _POINT_MAZES[1:]},
-            version=2,
+            version=3,
             report_steps=(10_000, 20_000),
-            ratios=(
-                *_RATIOS,
-                ("ve_subgoal_freq2", "sac_her"),
-                ("ve_subgoal_freq2", "ve"),
-                ("ve_n_step5", "ve_oracle"),
-                ("ve_n_step5", "sac_her"),
-                ("ve_n_step5", "sac_her_n_step5"),
-            ),
+            ratios=_RATIOS,
         ),
         Suite(
             "stitch-u",
@@ -384,7 +381,7 @@ SUITES: dict[str, Suite] = {
             ("success_cross_side", "success_random", "success_hardest"),
             eval_freq=5_000,
             hyperparams=CPU_SCALE,
-            version=2,
+            version=3,
             ratios=_RATIOS,
         ),
         Suite(
@@ -397,7 +394,7 @@ SUITES: dict[str, Suite] = {
             ("success_hardest", "success_random"),
             eval_freq=5_000,
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
-            hyperparams=CPU_SCALE,
+            hyperparams=PAPER_TAU_CPU_SCALE,
             version=1,
             ratios=(
                 ("ve", "sac_her"),
@@ -418,7 +415,7 @@ SUITES: dict[str, Suite] = {
             ("success_hardest", "success_random"),
             eval_freq=10_000,
             eval_episodes={"random": 50, "hardest": 10, "cross_side": 100},
-            hyperparams=CPU_SCALE,
+            hyperparams=PAPER_TAU_CPU_SCALE,
             version=1,
             ratios=(("ve", "ve_v01"), ("ve_tau02", "ve"), ("ve_tau02", "sac_her_tau02")),
             report_steps=(20_000, 40_000, 60_000),

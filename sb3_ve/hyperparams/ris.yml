@@ -10,6 +10,8 @@
 #   whole batch; a Laplace pi^h with learning rate 1e-4;
 # * imitation: the reverse KL to the mixture of the 10 priors at the actor's reparameterised sample
 #   (kl_estimator reverse_mixture), alpha 0.1; no entropy term and no temperature (ent_coef 0.0).
+# * target networks: RIS's tau 5e-3 on the ant; 0.02 on the point mazes, as vesac.yml and sac.yml have there (measured
+#   for VE and SAC + HER, docs' Method page), so that every critic of a point-maze suite updates at one rate.
 # RIS's actor learning rate is 1e-4 and its critic's 1e-3; SB3's SAC (and so VESAC) has one learning rate, 1e-3 here.
 #
 # Sizes and budgets are those of vesac.yml and sac.yml (batch 256 instead of the paper's 2048, marked CPU there).
@@ -23,7 +25,7 @@ sb3_ve/PointMaze-U-v0: &point-xy
   batch_size: 256                     # CPU: RIS 2048 (AntMaze)
   learning_starts: 1000               # CPU budget (U episodes: 300 steps)
   gamma: 0.99
-  tau: 0.005
+  tau: 0.02                           # point mass: 4x the paper's 5e-3, measured (docs' Method page)
   ent_coef: 0.0                       # RIS: no entropy term, no temperature
   imitation_coef: 0.1                 # RIS's alpha
   kl_estimator: reverse_mixture
@@ -67,6 +69,7 @@ sb3_ve/PointMaze-U-FullState-Constrained-v0: *point-full
 # ---------------------------------------------------------------- AntMaze (600-step episodes)
 sb3_ve/AntMaze-U-v0: &ant-xy
   <<: *point-xy
+  tau: 0.005                          # the paper's: the point mazes' 0.02 is not measured here
   n_timesteps: !!float 1.5e5
   learning_starts: 10000              # RIS's code
 sb3_ve/AntMaze-U-FullState-v0: *ant-xy

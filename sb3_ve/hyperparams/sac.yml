@@ -1,7 +1,7 @@
 # RL Zoo hyperparameters of the SAC + HER baseline (python -m sb3_ve.train --algo sac --env <id>).
 #
 # The same settings as vesac.yml (paper Table 1 where it fits: learning rate 1e-3, buffer 1e6,
-# gamma 0.99, tau 5e-3, [256, 256] networks; the paper tunes SAC+HER like VE, App. H), with SB3's
+# gamma 0.99, tau 5e-3 (0.02 on the point mazes), [256, 256] networks; the paper tunes SAC+HER like VE, App. H), with SB3's
 # HerReplayBuffer (future goals, n_sampled_goal 4: 80 % relabeled rows) instead of the VE buffer and
 # without the VESAC terms.
 #
@@ -18,7 +18,7 @@ sb3_ve/PointMaze-U-v0: &point-xy
   batch_size: 256                     # CPU: paper 2048 (AntMaze)
   learning_starts: 1000               # authors' code 10k; CPU budget (U episodes: 300 steps)
   gamma: 0.99
-  tau: 0.005
+  tau: 0.02                           # point mass: 4x the paper's 5e-3, measured (docs' Method page)
   replay_buffer_class: HerReplayBuffer
   replay_buffer_kwargs:
     goal_selection_strategy: future
@@ -49,6 +49,7 @@ sb3_ve/PointMaze-U-FullState-Constrained-v0: *point-full
 # ---------------------------------------------------------------- AntMaze (600-step episodes, App. F.3)
 sb3_ve/AntMaze-U-v0: &ant-xy
   <<: *point-xy
+  tau: 0.005                          # the paper's: the point mazes' 0.02 is not measured here
   n_timesteps: !!float 1.5e5          # paper: AntMaze-U checkpoint of Fig. 12 (150k); ~35 min or more on a CPU
   batch_size: 256                     # CPU: paper 2048
   learning_starts: 10000              # authors' code
@@ -80,6 +81,7 @@ sb3_ve/AntMaze-U-FullState-Constrained-v0: *ant-full
 # ---------------------------------------------------------------- arms (100-step episodes)
 sb3_ve/Reacher7DoF-v0: &arm
   <<: *point-xy
+  tau: 0.005                          # the paper's: the point mazes' 0.02 is not measured here
   n_timesteps: !!float 1e5            # CPU budget
   batch_size: 256                     # CPU: paper 1024 (Reacher)
   learning_starts: 1000               # authors' code 10k; CPU budget

@@ -1,7 +1,7 @@
 # RL Zoo hyperparameters of VESAC (python -m sb3_ve.train --algo vesac --env <id>).
 #
 # Values are the paper's (Table 1, App. H) where they fit: learning rate 1e-3 (actor and critic),
-# subgoal learning rate 1e-4, buffer 1e6, gamma 0.99, tau 5e-3, [256, 256] networks,
+# subgoal learning rate 1e-4, buffer 1e6, gamma 0.99, tau 5e-3 (0.02 on the point mazes), [256, 256] networks,
 # actual:virtual goals 0.5:0.5 (virtual_fraction 0.4 of HER's 0.8 relabeled share), alpha
 # (imitation_coef) 0.1, flow batch 1024 and learning rate 1e-3 (the buffer's defaults).
 #
@@ -22,7 +22,7 @@ sb3_ve/PointMaze-U-v0: &point-xy
   batch_size: 256                     # CPU: paper 2048 (AntMaze)
   learning_starts: 1000               # authors' code 10k; CPU budget (U episodes: 300 steps)
   gamma: 0.99
-  tau: 0.005
+  tau: 0.02                           # point mass: 4x the paper's 5e-3, measured (docs' Method page)
   subgoal_learning_rate: !!float 1e-4
   imitation_coef: 0.1
   replay_buffer_class: VirtualExperienceReplayBuffer
@@ -57,6 +57,7 @@ sb3_ve/PointMaze-U-FullState-Constrained-v0: *point-full
 # ---------------------------------------------------------------- AntMaze (600-step episodes, App. F.3)
 sb3_ve/AntMaze-U-v0: &ant-xy
   <<: *point-xy
+  tau: 0.005                          # the paper's: the point mazes' 0.02 is not measured here
   n_timesteps: !!float 1.5e5          # paper: AntMaze-U checkpoint of Fig. 12 (150k); ~1.5 h or more of VESAC on a CPU
   batch_size: 256                     # CPU: paper 2048
   learning_starts: 10000              # authors' code
@@ -91,6 +92,7 @@ sb3_ve/AntMaze-U-FullState-Constrained-v0: *ant-full
 # ---------------------------------------------------------------- arms (100-step episodes)
 sb3_ve/Reacher7DoF-v0: &arm
   <<: *point-xy
+  tau: 0.005                          # the paper's: the point mazes' 0.02 is not measured here
   n_timesteps: !!float 1e5            # CPU budget
   batch_size: 256                     # CPU: paper 1024 (Reacher)
   learning_starts: 1000               # authors' code 10k; CPU budget

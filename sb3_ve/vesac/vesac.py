@@ -193,7 +193,7 @@ class VESAC(SAC):
         as the paper); on the other steps it only proposes the KL term's subgoals. The default 2 halves the cost
         of the candidates' value evaluations, the largest extra cost of a VESAC step: a step 13-19 % cheaper
         at batch 256, and on the point-mass U maze no later in env steps to solve the hardest task (3 seeds,
-        the ``ve_subgoal_freq2`` cell of ``benchmarks/results/pointmaze``), see the docs' Method page
+        the ``ve_subgoal_freq2`` cell of ``benchmarks/results/archive/pointmaze-v2``), see the docs' Method page
     :param subgoal_temperature: lambda of the AWR weights; None takes the weighting's default
         (:data:`DEFAULT_SUBGOAL_TEMPERATURES`: 0.1 for "softmax" and "exp", 1 for "normalized")
     :param subgoal_weighting: "softmax" (softmax(adv / lambda) over the rows, summing to 1, as the
