@@ -112,9 +112,6 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
     # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
     assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005
-    # ve_oracle_tau02: ve_oracle at ve_tau02's rate (goal 1 compares the planner with the oracle at one tau)
-    _assert_differs_only_in(specs["ve_oracle_tau02"], specs["ve_oracle"], "tau")
-    assert ("ve_tau02", "ve_oracle_tau02") in get_suite("planner-u").ratios
     # planner-s measures the same pair on S, next to ve (the paper's tau) and ve_v01
     s_specs = {spec.method: spec for spec in build_matrix(get_suite("planner-s"), seeds=[0])}
     assert set(s_specs) == {"ve", "ve_v01", "ve_tau02", "sac_her_tau02"}
@@ -345,7 +342,6 @@ def test_methods_list():
         "ve_tau02",
         "sac_her_tau02",
         "ve_critic_tau02",
-        "ve_oracle_tau02",
         "ve_subgoal_freq2",
         "ve_n_step5",
         "sac_her_n_step5",

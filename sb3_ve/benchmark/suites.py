@@ -156,13 +156,6 @@ METHODS: dict[str, Method] = {
             "VESAC with tau=0.02 for the target critics only (prior_tau=5e-3: the prior as slow as by default)",
         ),
         Method(
-            "ve_oracle_tau02",
-            "vesac",
-            {"subgoal_source": "oracle", "tau": 0.02},
-            "VESAC imitating oracle subgoals with tau=0.02 (ve_tau02's upper bound: the planner against the oracle at "
-            "the same target rate)",
-        ),
-        Method(
             "ve_v01",
             "vesac",
             {
@@ -321,7 +314,6 @@ _PLANNER_METHODS = (
     "ve_tau02",
     "ve_critic_tau02",
     "ve_oracle",
-    "ve_oracle_tau02",
     "sac_her",
     "sac_her_action_repeat4",
     "sac_her_tau02",
@@ -401,7 +393,6 @@ SUITES: dict[str, Suite] = {
                 ("ve", "ve_v01"),
                 ("ve_action_repeat4", "sac_her_action_repeat4"),
                 ("ve_tau02", "sac_her_tau02"),
-                ("ve_tau02", "ve_oracle_tau02"),
             ),
             report_steps=(10_000, 20_000),
         ),
