@@ -12,8 +12,9 @@ results live under ``benchmarks/results/archive/<suite>-v<version>/`` (see :mod:
 
 * version 1 (archived): ``pointmaze`` U 10k and S, W, Pi 15k steps x 3 seeds; ``stitch-u`` 15k x 3
   seeds; ``antmaze-u`` 100k x 1 seed; committed without their runs (aggregates only);
-* version 2 (archived): the budgets of issue 13 (below), every finished run's small files committed so that
-  aggregates, time to solve and plots are regenerable from them; ``antmaze-u`` keeps v1's budgets;
+* version 2 (archived for ``pointmaze`` and ``stitch-u``; ``antmaze-u``'s current): the budgets of issue 13 (below),
+  every finished run's small files committed so that aggregates, time to solve and plots are regenerable from them;
+  ``antmaze-u`` keeps v1's budgets;
 * version 3 (``pointmaze``, ``stitch-u``): v2's budgets with the point mazes' ``tau=0.02`` of the shipped
   hyperparameter files (v2 ran the paper's 5e-3; ``planner-u`` and ``planner-s`` measured the change), and on U
   issue 13's matrix without v2's extra cells (``ve_subgoal_freq2``, now ``ve`` itself, and the n-step pair).
