@@ -76,10 +76,12 @@ def test_suites_build_their_matrices():
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
 
 
-def _assert_differs_only_in(spec, plain, key: str) -> None:
-    """spec runs plain's algorithm with plain's hyperparameters but for ``key``."""
+def _assert_differs_only_in(spec, plain, *keys: str) -> None:
+    """spec runs plain's algorithm with plain's hyperparameters but for ``keys``."""
     assert spec.algo == plain.algo
-    assert {k: v for k, v in spec.hyperparams.items() if k != key} == {k: v for k, v in plain.hyperparams.items() if k != key}
+    assert {k: v for k, v in spec.hyperparams.items() if k not in keys} == {
+        k: v for k, v in plain.hyperparams.items() if k not in keys
+    }
 
 
 def test_horizon_switch_has_its_baseline_on_the_same_env():
@@ -112,6 +114,9 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
     # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
     assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005
+    # ve_oracle_critic_tau02: ve_critic_tau02's rates with ve_oracle's subgoals (is the oracle's slow start the prior's?)
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_critic_tau02"], "subgoal_source")
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_oracle"], "tau", "prior_tau")
     # planner-s measures the same pair on S, next to ve (the paper's tau) and ve_v01
     s_specs = {spec.method: spec for spec in build_matrix(get_suite("planner-s"), seeds=[0])}
     assert set(s_specs) == {"ve", "ve_v01", "ve_tau02", "sac_her_tau02"}
@@ -342,6 +347,7 @@ def test_methods_list():
         "ve_tau02",
         "sac_her_tau02",
         "ve_critic_tau02",
+        "ve_oracle_critic_tau02",
         "ve_subgoal_freq2",
         "ve_n_step5",
         "sac_her_n_step5",

@@ -29,7 +29,8 @@ default: ``ve_random_candidates``, ``ve_mean_baseline``, ``ve_softmax``, ``ve_la
 ``sac_her_action_repeat4`` (SB3 SAC + HER on ``ve_action_repeat4``'s 4-step env) as the horizon switch's baseline,
 ``ve_trajectory_only`` (trajectory candidates without random buffer states, ``n_subgoal_candidates=0``:
 a cheaper step, issue 12), and ``ve_tau02`` with ``sac_her_tau02`` (``tau=0.02``: the critic's distances
-propagate 4x faster) and ``ve_critic_tau02`` (``tau=0.02`` for the critics only, ``prior_tau=5e-3``).
+propagate 4x faster) and ``ve_critic_tau02`` (``tau=0.02`` for the critics only, ``prior_tau=5e-3``), with
+``ve_oracle_critic_tau02`` (the same rates with the oracle's subgoals).
 
 Suites (``pointmaze``, ``stitch-u``: version 3, the budgets of issue 13 with the point mazes' ``tau=0.02`` of the
 hyperparameter files; ``antmaze-u``: version 2; ``planner-u``, ``planner-s``: version 1, which keep the paper's
@@ -50,7 +51,7 @@ each: VESAC ~49 env steps/s there against ~22 at batch 256, SB3 SAC+HER ~131 and
   40k steps, evaluation every 5k steps (a U-maze budget); cross-side, random and hardest-task
   success, 100 random, 10 hardest and 100 cross-side episodes;
 * ``planner-u``: point-mass U, 20k steps, ``ve``, the 7 planner switches, ``ve_trajectory_only``, ``ve_tau02``,
-  ``ve_critic_tau02``, ``ve_oracle``, ``sac_her``, ``sac_her_action_repeat4`` and
+  ``ve_critic_tau02``, ``ve_oracle``, ``ve_oracle_critic_tau02``, ``sac_her``, ``sac_her_action_repeat4`` and
   ``sac_her_tau02`` x 3 seeds, evaluation every 5k steps (50 random-task, 10 hardest-task episodes);
 * ``planner-s``: point-mass S, 60k steps, ``ve``, ``ve_v01``, ``ve_tau02`` and ``sac_her_tau02`` x 3 seeds, evaluation
   every 10k steps;

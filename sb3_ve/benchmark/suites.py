@@ -157,6 +157,13 @@ METHODS: dict[str, Method] = {
             "VESAC with tau=0.02 for the target critics only (prior_tau=5e-3: the prior as slow as by default)",
         ),
         Method(
+            "ve_oracle_critic_tau02",
+            "vesac",
+            {"subgoal_source": "oracle", "tau": 0.02, "prior_tau": 0.005},
+            "ve_oracle with tau=0.02 for the target critics only (prior_tau=5e-3): whether the oracle's slower start at "
+            "tau=0.02 (pointmaze v3) comes from the 4x faster prior",
+        ),
+        Method(
             "ve_v01",
             "vesac",
             {
@@ -315,6 +322,7 @@ _PLANNER_METHODS = (
     "ve_tau02",
     "ve_critic_tau02",
     "ve_oracle",
+    "ve_oracle_critic_tau02",
     "sac_her",
     "sac_her_action_repeat4",
     "sac_her_tau02",
