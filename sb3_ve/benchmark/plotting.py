@@ -46,6 +46,13 @@ def seed_curves(runs: Sequence[Mapping[str, Any]], metric: str) -> tuple[np.ndar
     return steps, values
 
 
+def _steps_axis(ax: Any) -> None:
+    """Env steps on the x axis as ``0, 20k, 40k, ...`` (plain numbers run into each other at 150k)."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
+
+
 def _time_panel(
     ax: Any, cells: Mapping[str, Any], methods: Sequence[str], colors: Mapping[str, str], unit: str, limit: float
 ) -> None:
@@ -73,6 +80,8 @@ def _time_panel(
     ax.set_xlim(0, limit * 1.04 if limit > 0 else 1)
     ax.axvline(limit, color="0.5", linestyle=":", linewidth=1)
     ax.set_xlabel(("env steps" if unit == "steps" else "training s, no evaluation") + " ('>': not reached)")
+    if unit == "steps":
+        _steps_axis(ax)
     ax.grid(alpha=0.3, axis="x")
 
 
@@ -101,6 +110,7 @@ def _finish_curves(ax: Any, title: str, budget: float, success: bool = False) ->
     ax.set_title(title)
     ax.set_xlabel("environment steps")
     ax.set_xlim(0, budget * 1.04)
+    _steps_axis(ax)
     if success:
         ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
