@@ -225,9 +225,10 @@ def test_plot_suite_draws_curves_and_time_to_solve(tmp_path):
     assert (tmp_path / "success_random.png").stat().st_size > 5_000
     labels = [tick.get_text() for tick in figures[0].axes[1].get_yticklabels()]
     assert "ve >= 0.8 (2/3)" in labels and "sac_her >= 0.5 (1/3)" in labels
-    # env steps read as thousands on the curves' and the steps panel's x axes, seconds stay plain numbers
+    # env steps read as the tables write them on the curves' and the steps panel's x axes, seconds stay plain
     curves, in_steps, in_seconds = figures[0].axes
-    assert curves.xaxis.get_major_formatter()(600.0, 0) == "0.6k" and curves.xaxis.get_major_formatter()(0.0, 0) == "0"
+    assert curves.xaxis.get_major_formatter()(600.0, 0) == "600" and curves.xaxis.get_major_formatter()(0.0, 0) == "0"
+    assert curves.xaxis.get_major_formatter()(20_000.0, 0) == "20k"
     assert in_steps.xaxis.get_major_formatter()(150_000.0, 0) == "150k"
     assert "k" not in in_seconds.xaxis.get_major_formatter()(1500.0, 0)
     steps, values = seed_curves([results[1], results[3]], "success_random")

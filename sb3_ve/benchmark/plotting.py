@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_ve.benchmark.report import short_env, task_label
+from sb3_ve.benchmark.report import format_amount, short_env, task_label
 from sb3_ve.benchmark.suites import Suite
 
 #: columns of ``evaluations.csv`` with the planner's subgoal error to the oracle midpoints (VESAC on mazes):
@@ -47,10 +47,10 @@ def seed_curves(runs: Sequence[Mapping[str, Any]], metric: str) -> tuple[np.ndar
 
 
 def _steps_axis(ax: Any) -> None:
-    """Env steps on the x axis as ``0, 20k, 40k, ...`` (plain numbers run into each other at 150k)."""
+    """Env steps on the x axis as the tables write them, ``0, 20k, 40k, ...`` (plain numbers run together at 150k)."""
     from matplotlib.ticker import FuncFormatter
 
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: format_amount(x, "steps")))
 
 
 def _time_panel(
