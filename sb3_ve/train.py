@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import io
 import re
 import sys
@@ -38,6 +39,7 @@ from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES
 from sb3_ve.utils import extra_install_hint
 
 with extra_install_hint("sb3_ve.train (python -m sb3_ve.train)"):  # rl_zoo3: the zoo extra
+    from sb3_ve.tuning import TuningExperimentManager, add_tuning_arguments, tuning_config
     from sb3_ve.zoo import GoalEvalConfig, default_hyperparams_file, patched_zoo, swapped_argv, with_defaults
 
 DEFAULT_ALGO = "vesac"
@@ -89,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--goal-eval-stop-threshold", type=float, default=0.8, help="see --goal-eval-stop-metric")
     group.add_argument("--goal-eval-stop-evaluations", type=int, default=2, help="see --goal-eval-stop-metric")
     parser.add_argument("--no-progress-bar", action="store_true", help="do not show SB3's progress bar")
+    add_tuning_arguments(parser)  # -optimize's goal-success objective (sb3_ve.tuning)
     return parser
 
 
@@ -182,7 +185,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     for task, n in goal_eval.n_eval_episodes.items():
         if n < 1:
             parser.error(f"--goal-eval-*-episodes must be >= 1, got {n} for {task!r}")
-    with patched_zoo(goal_eval), swapped_argv(zoo_arguments(rest, progress_bar=not ours.no_progress_bar), parser.prog):
+    try:
+        tuning = tuning_config(ours)
+    except ValueError as error:
+        parser.error(str(error))
+    manager = functools.partial(TuningExperimentManager, tuning=tuning)
+    with (
+        patched_zoo(goal_eval, manager=manager),
+        swapped_argv(zoo_arguments(rest, progress_bar=not ours.no_progress_bar), parser.prog),
+    ):
         rl_zoo3.train.train()
 
 

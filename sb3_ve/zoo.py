@@ -184,17 +184,23 @@ class VEExperimentManager(ExperimentManager):
 
 
 @contextmanager
-def patched_zoo(goal_eval: GoalEvalConfig | None = None, log_formats: Sequence[str] = DEFAULT_LOG_FORMATS) -> Iterator[None]:
+def patched_zoo(
+    goal_eval: GoalEvalConfig | None = None,
+    log_formats: Sequence[str] = DEFAULT_LOG_FORMATS,
+    manager: Callable[..., VEExperimentManager] = VEExperimentManager,
+) -> Iterator[None]:
     """
     Within the block, ``rl_zoo3.train.train()`` runs with sb3-ve registered and :class:`VEExperimentManager`.
 
     :param goal_eval: goal-evaluation settings of the run (None: none)
     :param log_formats: SB3 logger formats written into the run directory
+    :param manager: the experiment manager class (or a partial of one), :class:`VEExperimentManager` or a subclass
+        such as :class:`sb3_ve.tuning.TuningExperimentManager`
     """
     register_zoo()
     original = rl_zoo3.train.ExperimentManager
     rl_zoo3.train.ExperimentManager = functools.partial(  # type: ignore[assignment,misc]
-        VEExperimentManager, goal_eval=goal_eval, log_formats=log_formats
+        manager, goal_eval=goal_eval, log_formats=log_formats
     )
     try:
         yield
