@@ -119,6 +119,7 @@ EXTRA_MODULES: dict[str, dict[str, str]] = {
         "matplotlib": "matplotlib",
         "requests": "requests",
         "optuna": "optuna",
+        "pandas": "pandas",
         "huggingface_sb3": "huggingface_sb3",
         "huggingface_hub": "huggingface_hub",
     },

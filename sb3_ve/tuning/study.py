@@ -50,6 +50,7 @@ from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
 from sb3_ve.tuning.objective import AnyPruner, GoalTrialEvalCallback, TuningConfig
 from sb3_ve.tuning.samplers import KWARGS_DICTS, merge_hyperparams, register_samplers
+from sb3_ve.utils import extra_install_hint
 from sb3_ve.zoo import GoalEvalConfig, VEExperimentManager
 
 #: file name of the default SQLite storage, in ``<log-folder>/<algo>/``
@@ -91,15 +92,18 @@ def open_storage(storage: str, heartbeat_interval: int) -> optuna.storages.BaseS
             f"--storage {storage!r} is neither an SQLAlchemy URL nor a journal file: pass e.g. "
             f"sqlite:///{storage} or {storage}.log."
         )
-    # optuna >= 4.9 names the stale-trial callback heartbeat_stale_trial_callback, earlier versions failed_trial_callback
+    # optuna >= 4.9: heartbeat_stale_trial_callback and RetryHeartbeatStaleTrialCallback; before: failed_trial_callback
+    retry_class = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", RetryFailedTrialCallback)
     names = inspect.signature(RDBStorage.__init__).parameters
     callback_arg = "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in names else "failed_trial_callback"
-    return RDBStorage(
-        storage,
-        heartbeat_interval=heartbeat_interval,
-        grace_period=2 * heartbeat_interval,
-        **{callback_arg: RetryFailedTrialCallback(max_retry=1)},
-    )
+    with warnings.catch_warnings():  # the heartbeat is "experimental" since optuna 2.9
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return RDBStorage(
+            storage,
+            heartbeat_interval=heartbeat_interval,
+            grace_period=2 * heartbeat_interval,
+            **{callback_arg: retry_class(max_retry=1)},
+        )
 
 
 def _entry_value(value: Any) -> Any:
@@ -272,7 +276,9 @@ class TuningExperimentManager(VEExperimentManager):
             for key in sorted(self._hyperparams):
                 study.set_user_attr(key, str(self._hyperparams[key]))
         if isinstance(storage, RDBStorage):
-            optuna.storages.fail_stale_trials(study)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                optuna.storages.fail_stale_trials(study)
         if study.trials:  # a resumed study: new random draws, not the first run's again
             seed = self.seed
             self.seed = seed + len(study.trials)
@@ -282,6 +288,8 @@ class TuningExperimentManager(VEExperimentManager):
 
     def hyperparameters_optimization(self) -> None:
         """Run the study (``--n-trials`` per process, or up to ``--max-total-trials`` in all), then write the reports."""
+        with extra_install_hint("python -m sb3_ve.train -optimize"):  # the trials table, before any trial runs
+            import pandas  # noqa: F401
         if self.verbose > 0:
             print("Optimizing hyperparameters")
         if self.tensorboard_log is not None:
