@@ -17,8 +17,9 @@ import sqlalchemy.exc
 import yaml
 
 pytest.importorskip("rl_zoo3")
-optuna = pytest.importorskip("optuna")
+pytest.importorskip("optuna")
 
+import optuna
 import rl_zoo3.hyperparams_opt
 from optuna.trial import TrialState
 
