@@ -176,8 +176,9 @@ class TuningExperimentManager(VEExperimentManager):
 
         :param trial: the Optuna trial
         :return: the mean score of the last evaluations (:func:`~sb3_ve.tuning.objective.objective_value`)
-        :raises optuna.TrialPruned: when the pruner stops the trial, or when training raises an ``AssertionError``
-            or ``ValueError`` (RL Zoo's rule for sampled values that break training, e.g. NaNs)
+        :raises optuna.TrialPruned: when the pruner stops the trial, when the algorithm refuses the sampled values
+            (a ``ValueError``), or when training raises an ``AssertionError`` or ``ValueError`` (RL Zoo's rule for
+            sampled values that break training, e.g. NaNs)
         """
         base = self._hyperparams.copy()
         additional_args = {
@@ -187,14 +188,20 @@ class TuningExperimentManager(VEExperimentManager):
         sampled = HYPERPARAMS_SAMPLER[self.algo](trial, self.n_actions, self.n_envs, additional_args)
         kwargs = merge_hyperparams(base, sampled)
         env = self.create_envs(self.n_envs, no_log=True)
-        model = rl_zoo3.utils.ALGOS[self.algo](
-            env=env,
-            tensorboard_log=None,
-            seed=self.seed + trial.number,
-            verbose=self.verbose if self.verbose >= 2 else 0,
-            device=self.device,
-            **kwargs,
-        )
+        try:
+            model = rl_zoo3.utils.ALGOS[self.algo](
+                env=env,
+                tensorboard_log=None,
+                seed=self.seed + trial.number,
+                verbose=self.verbose if self.verbose >= 2 else 0,
+                device=self.device,
+                **kwargs,
+            )
+        except ValueError as error:  # sampled values the algorithm refuses, e.g. fractions adding up to more than 1
+            env.close()
+            print(f"Trial {trial.number}: the algorithm refuses the sampled values ({error}); sampled hyperparameters:")
+            pprint(sampled)
+            raise optuna.TrialPruned() from error
         goal_eval = self.goal_eval if self.goal_eval is not None else GoalEvalConfig()
         path = None
         if self.optimization_log_path is not None:
