@@ -52,6 +52,10 @@ ZOO_DEFAULT_NOTES: dict[str, str] = {
     "--eval-freq": "[sb3_ve.train: default -1; the goal evaluation (--goal-eval-*) replaces RL Zoo's]",
     "--conf-file": "[sb3_ve.train: default sb3_ve/hyperparams/<algo>.yml where sb3-ve ships one (vesac, sac, ris, gcsl)]",
     "--progress": "[sb3_ve.train: on by default, no need to pass it; --no-progress-bar turns it off]",
+    # -optimize (sb3_ve.tuning)
+    "--n-evaluations": "[sb3_ve.train: default one every --goal-eval-freq steps; the objective is goal success]",
+    "--storage": "[sb3_ve.train: default sqlite:///<log-folder>/<algo>/optuna.db]",
+    "--study-name": "[sb3_ve.train: default <algo>-<env>]",
 }
 
 

@@ -165,8 +165,9 @@ def test_any_pruner_prunes_when_one_does():
 
 @pytest.mark.parametrize("algo", ["vesac", "ris", "gcsl"])
 def test_tiny_study(algo, tmp_path):
-    """2 trials x 300 steps: the study persists, values are goal success, the best entry loads back in RL Zoo."""
-    main(_command(algo, tmp_path, "--n-trials", "2"))
+    """2 trials x 300 steps (GCSL's at once): the study persists, values are goal success, the best entry loads in RL Zoo."""
+    jobs = ["--n-jobs", "2"] if algo == "gcsl" else []  # two trials in threads, one torch thread each
+    main(_command(algo, tmp_path, "--n-trials", "2", *jobs))
     study = _study(tmp_path, algo)
     assert _states(study) == {"COMPLETE": 2}
     for trial in study.trials:
