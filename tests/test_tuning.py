@@ -71,6 +71,13 @@ VESAC_HYPERPARAMS = [
 HYPERPARAMS = {"vesac": VESAC_HYPERPARAMS, "ris": VESAC_HYPERPARAMS, "gcsl": TINY_HYPERPARAMS}
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _registered():
+    """sb3-ve's algorithms and samplers in RL Zoo's tables (as ``python -m sb3_ve.train`` registers them)."""
+    register_zoo()
+    register_samplers()
+
+
 def _study(folder: Path, algo: str) -> optuna.Study:
     return optuna.load_study(study_name=f"{algo}-sb3_ve-PointMaze-U-v0", storage=f"sqlite:///{folder}/{algo}/optuna.db")
 
