@@ -223,9 +223,9 @@ def register_samplers() -> None:
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 
     for name, sampler in SAMPLERS.items():
-        HYPERPARAMS_SAMPLER.setdefault(name, sampler)
+        HYPERPARAMS_SAMPLER.setdefault(name, sampler)  # type: ignore[arg-type]
     for name, converter in CONVERTERS.items():
-        HYPERPARAMS_CONVERTER.setdefault(name, converter)
+        HYPERPARAMS_CONVERTER.setdefault(name, converter)  # type: ignore[arg-type]
 
 
 def merge_hyperparams(base: Mapping[str, Any], sampled: Mapping[str, Any]) -> dict[str, Any]:

@@ -86,7 +86,7 @@ def open_storage(storage: str, heartbeat_interval: int) -> optuna.storages.BaseS
     """
     if storage.endswith(".log"):
         Path(storage).parent.mkdir(parents=True, exist_ok=True)
-        return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+        return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))  # type: ignore[attr-defined]
     if "://" not in storage:
         raise ValueError(
             f"--storage {storage!r} is neither an SQLAlchemy URL nor a journal file: pass e.g. "
@@ -96,13 +96,14 @@ def open_storage(storage: str, heartbeat_interval: int) -> optuna.storages.BaseS
     retry_class = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", RetryFailedTrialCallback)
     names = inspect.signature(RDBStorage.__init__).parameters
     callback_arg = "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in names else "failed_trial_callback"
+    callback: dict[str, Any] = {callback_arg: retry_class(max_retry=1)}
     with warnings.catch_warnings():  # the heartbeat is "experimental" since optuna 2.9
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         return RDBStorage(
             storage,
             heartbeat_interval=heartbeat_interval,
             grace_period=2 * heartbeat_interval,
-            **{callback_arg: retry_class(max_retry=1)},
+            **callback,
         )
 
 
