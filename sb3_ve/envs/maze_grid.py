@@ -1,17 +1,21 @@
 """
 Maze grids of the paper's navigation tasks and everything computed on the grid alone.
 
-The maps are those of Kim et al. (2023), which the VE paper follows (§5.1, Fig. 3): ``1`` is a
-wall, ``0`` a free cell and ``"r"`` the start of the hardest task (a free cell too). Cells are
-indexed ``(row, col)`` with row 0 at the top, as in gymnasium-robotics' ``maze_map``.
+The U, S, W and Π maps are those of Kim et al. (2023), which the VE paper follows (§5.1, Fig. 3):
+``1`` is a wall, ``0`` a free cell and ``"r"`` the start of the hardest task (a free cell too). The
+big "Large" and "Giant" maps are gymnasium-robotics' ``LARGE_MAZE`` and OGBench's giant maze; they
+have no ``"r"``, so their hardest task is the farthest pair of cells. Cells are indexed
+``(row, col)`` with row 0 at the top, as in gymnasium-robotics' ``maze_map``.
 
 World coordinates are gymnasium-robotics' (:meth:`gymnasium_robotics.envs.maze.maze_v4.Maze.cell_rowcol_to_xy`):
 the maze is centred on the origin, x grows with the column, y *decreases* with the row, and a cell
 is ``cell_size`` wide (1 for the point mass, 4 for the Ant).
 
 :class:`MazeGrid` holds the grid, breadth-first-search distances between free cells (4-connected
-moves), the hardest task, the sides of the U-maze for the constrained tasks (paper Fig. 8) and the
-oracle-subgoal table (paper Fig. 7 right, App. D.1). It needs no MuJoCo, so it is cheap to build.
+moves), the hardest task, the sides of the U-maze for the constrained tasks (paper Fig. 8), the
+stitching split (training tasks at most :data:`STITCH_CELLS` cells apart, evaluation tasks farther),
+the oracle-subgoal table (paper Fig. 7 right, App. D.1) and the waypoints of a scripted controller.
+It needs no MuJoCo, so it is cheap to build.
 """
 
 from __future__ import annotations
@@ -62,10 +66,46 @@ PI_MAZE: list[list[MazeCell]] = [
     [1, 0, 0, 0, 0, 0, 1],
     [1, 1, 1, 1, 1, 1, 1],
 ]
+# gymnasium-robotics' LARGE_MAZE (gymnasium_robotics.envs.maze.maps, PointMaze_Large-v3; also D4RL's
+# and OGBench's "large" maze), without its "r" / "g" cells: the hardest task is the farthest BFS pair
+LARGE_MAZE: list[list[MazeCell]] = [
+    [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+    [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1],
+    [1, 0, 1, 1, 0, 1, 0, 1, 0, 1, 0, 1],
+    [1, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1],
+    [1, 0, 1, 1, 1, 1, 0, 1, 1, 1, 0, 1],
+    [1, 0, 0, 1, 0, 1, 0, 0, 0, 0, 0, 1],
+    [1, 1, 0, 1, 0, 1, 0, 1, 0, 1, 1, 1],
+    [1, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1],
+    [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+]
+# OGBench's "giant" maze (github.com/seohongpark/ogbench, ogbench/locomaze/maze.py, maze_type="giant");
+# the hardest task is the farthest BFS pair
+GIANT_MAZE: list[list[MazeCell]] = [
+    [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+    [1, 0, 1, 0, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 0, 1],
+    [1, 0, 1, 0, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1, 0, 1],
+    [1, 0, 0, 0, 1, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1],
+    [1, 0, 1, 1, 1, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1],
+    [1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 1],
+    [1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 0, 1, 0, 1, 1, 1],
+    [1, 0, 0, 0, 1, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1],
+    [1, 0, 1, 0, 1, 0, 1, 1, 1, 1, 1, 1, 0, 1, 0, 1],
+    [1, 0, 1, 1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 1, 0, 1],
+    [1, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 1],
+    [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1],
+]
 # fmt: on
 
-#: the paper's maps by name ("Pi" is the Π-maze)
-MAZE_MAPS: dict[str, list[list[MazeCell]]] = {"U": U_MAZE, "S": S_MAZE, "W": W_MAZE, "Pi": PI_MAZE}
+#: the maps by name: the paper's U, S, W and Π ("Pi") mazes, and the big "Large" and "Giant" mazes
+MAZE_MAPS: dict[str, list[list[MazeCell]]] = {
+    "U": U_MAZE,
+    "S": S_MAZE,
+    "W": W_MAZE,
+    "Pi": PI_MAZE,
+    "Large": LARGE_MAZE,
+    "Giant": GIANT_MAZE,
+}
 
 #: Sides of the U-maze for the constrained tasks (paper Fig. 8), as sets of (row, col) cells.
 #: The upper arm is row 1, the lower arm row 3; the bend (2, 3) joining them belongs to both
@@ -80,10 +120,16 @@ U_MAZE_SIDES: tuple[frozenset[tuple[int, int]], frozenset[tuple[int, int]]] = (
 #: sides of the mazes that have constrained tasks
 MAZE_SIDES: dict[str, tuple[frozenset[tuple[int, int]], ...]] = {"U": U_MAZE_SIDES}
 
+#: Longest shortest path, in cells, of a stitching training task: OGBench's stitch datasets are made of
+#: trajectories to goals 4 cells away (``adj_steps = 4`` in OGBench's ``generate_locomaze.py``).
+STITCH_CELLS = 4
+
 #: task distributions: start and goal cells drawn uniformly over ordered pairs of distinct free
 #: cells ("uniform"), of same-side or cross-side cells ("same_side", "cross_side", mazes with
-#: sides only), or the hardest task ("hardest")
-TASKS = ("uniform", "same_side", "cross_side", "hardest")
+#: sides only), of cells at most :data:`STITCH_CELLS` apart ("stitch", the stitching training
+#: tasks) or more than :data:`STITCH_CELLS` apart ("far", their evaluation tasks: no training task
+#: covers one), or the hardest task ("hardest")
+TASKS = ("uniform", "same_side", "cross_side", "hardest", "stitch", "far")
 
 # BFS neighbour order (fixes the path among equally short ones): up, down, left, right
 _MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
@@ -93,7 +139,7 @@ def resolve_maze(maze: str | MazeMap) -> tuple[str | None, list[list[MazeCell]]]
     """
     Name and map of a maze given by name or as a map.
 
-    :param maze: one of ``"U"``, ``"S"``, ``"W"``, ``"Pi"`` (also ``"Π"``), or a map (list of rows of
+    :param maze: one of ``"U"``, ``"S"``, ``"W"``, ``"Pi"`` (also ``"Π"``), ``"Large"``, ``"Giant"``, or a map (list of rows of
         ``1`` wall / ``0`` free / ``"r"`` hardest-task start)
     :return: ``(name or None for a custom map, map as a list of lists)``
     """
@@ -109,7 +155,7 @@ class MazeGrid:
     """
     A maze grid with shortest-path (BFS) distances, hardest task, sides and oracle subgoals.
 
-    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``) or a map: rows of ``1`` (wall),
+    :param maze: maze name (a key of :data:`MAZE_MAPS`) or a map: rows of ``1`` (wall),
         ``0`` (free) and at most one ``"r"`` (free, start of the hardest task). The border must be
         walls and the free cells connected.
     :param cell_size: width of a cell in world units (gymnasium-robotics' ``maze_size_scaling``:
@@ -300,7 +346,39 @@ class MazeGrid:
             return [(a, b) for a, b in pairs if self.same_side(a, b)]
         if task == "cross_side":
             return [(a, b) for a, b in pairs if self.crosses(a, b)]
+        if task == "stitch":
+            return [(a, b) for a, b in pairs if self.distance(a, b) <= STITCH_CELLS]
+        if task == "far":
+            return [(a, b) for a, b in pairs if self.distance(a, b) > STITCH_CELLS]
         return pairs
+
+    def has_tasks(self, task: str) -> bool:
+        """
+        Whether a task distribution exists on this maze: same-side / cross-side tasks need sides, far tasks
+        a pair of cells more than :data:`STITCH_CELLS` apart.
+
+        :param task: one of :data:`TASKS`
+        """
+        if task not in TASKS:
+            raise ValueError(f"Unknown task {task!r}: expected one of {TASKS}.")
+        if task in ("same_side", "cross_side"):
+            return bool(self.sides)
+        if task == "far":
+            return int(self.distances.max()) > STITCH_CELLS
+        return True
+
+    # ------------------------------------------------------------------ scripted controller
+    def waypoint(self, xy: np.ndarray, goal_xy: np.ndarray) -> np.ndarray:
+        """
+        Next target of a waypoint controller along the shortest path from ``xy`` to ``goal_xy``.
+
+        :param xy: the agent's position, shape (2,)
+        :param goal_xy: the goal position, shape (2,)
+        :return: the centre of the next cell on the shortest path between their cells, or ``goal_xy``
+            itself once the agent is in the goal's cell
+        """
+        path = self.shortest_path(self.xy_to_cell(xy), self.xy_to_cell(goal_xy))
+        return np.asarray(goal_xy, dtype=np.float64).copy() if len(path) == 1 else self.cell_to_xy(path[1])
 
     def same_side(self, a: Sequence[int], b: Sequence[int]) -> bool:
         """Whether cells ``a`` and ``b`` lie on a common side."""

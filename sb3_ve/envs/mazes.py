@@ -8,8 +8,10 @@ The paper's navigation tasks (§5.1, Fig. 3, App. F.3) on gymnasium-robotics' ma
 * **task distributions** (``task``): start and goal cells uniform over ordered pairs of distinct free
   cells (``"uniform"``, the training tasks: gymnasium-robotics' own sampling), the hardest task
   (``"hardest"``: start at the map's ``r`` cell, goal at the free cell farthest from it by shortest
-  path), and for the U-maze same-side / cross-side tasks (``"same_side"``, ``"cross_side"``, paper
-  Fig. 8, sides in :data:`~sb3_ve.envs.maze_grid.U_MAZE_SIDES`). Positions get gymnasium-robotics'
+  path), for the U-maze same-side / cross-side tasks (``"same_side"``, ``"cross_side"``, paper
+  Fig. 8, sides in :data:`~sb3_ve.envs.maze_grid.U_MAZE_SIDES`), and the stitching split: tasks at
+  most :data:`~sb3_ve.envs.maze_grid.STITCH_CELLS` cells apart (``"stitch"``, training) and farther
+  apart (``"far"``, evaluation). Positions get gymnasium-robotics'
   uniform noise inside the cell (``position_noise_range`` = 0.25 cell widths on each axis).
   ``reset(options={"task": ...})`` overrides the distribution for one episode.
 * **goal space** (``goal_type``): ``"xy"`` (gymnasium-robotics': ``achieved_goal`` is the agent's xy) or
@@ -18,6 +20,9 @@ The paper's navigation tasks (§5.1, Fig. 3, App. F.3) on gymnasium-robotics' ma
   Success, reward and termination use the xy distance (the first two goal dims) only.
 * **oracle subgoals** (paper Fig. 7 right, App. D.1): :meth:`oracle_subgoal`, with the signature of
   ``VESAC(subgoal_oracle=...)``.
+
+:func:`waypoint_action` is a scripted point-mass controller along the shortest grid path (the
+measure of the episode lengths and control rate of the registered ids).
 
 These envs keep gymnasium-robotics' sparse reward (1 at the goal, i.e. xy distance <= 0.45, else 0)
 and ``continuing_task`` semantics; the registered ids (:mod:`sb3_ve.envs.registration`) add
@@ -36,7 +41,7 @@ from gymnasium.utils.ezpickle import EzPickle
 from gymnasium_robotics.envs.maze.ant_maze_v5 import AntMazeEnv
 from gymnasium_robotics.envs.maze.point_maze import PointMazeEnv
 
-from sb3_ve.envs.maze_grid import TASKS, MazeGrid, MazeMap
+from sb3_ve.envs.maze_grid import STITCH_CELLS, TASKS, MazeGrid, MazeMap
 
 GOAL_TYPES = ("xy", "full_state")
 #: gymnasium-robotics' success radius (xy distance, world units, the same for both agents)
@@ -166,7 +171,7 @@ def make_maze_oracle(maze: str | MazeMap = "U", agent: str = "point", goal_type:
     """
     Oracle subgoals for a maze without building the env (same result as ``env.unwrapped.oracle``).
 
-    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``) or map
+    :param maze: maze name (a key of :data:`~sb3_ve.envs.maze_grid.MAZE_MAPS`) or map
     :param agent: ``"point"`` (PointMaze, cell size 1) or ``"ant"`` (AntMaze, cell size 4, 27-d observation)
     :param goal_type: ``"xy"`` or ``"full_state"``
     :return: a :class:`MazeOracle`, callable as ``oracle(observations, desired_goal)``
@@ -175,6 +180,26 @@ def make_maze_oracle(maze: str | MazeMap = "U", agent: str = "point", goal_type:
         raise ValueError(f"Unknown agent {agent!r}: expected one of {sorted(CELL_SIZES)}.")
     nominal = POINT_NOMINAL_OBSERVATION if agent == "point" else ANT_NOMINAL_OBSERVATION
     return MazeOracle(MazeGrid(maze, CELL_SIZES[agent]), nominal, OBSERVATION_XY_INDICES[agent], goal_type)
+
+
+def waypoint_action(grid: MazeGrid, observation: np.ndarray, goal_xy: np.ndarray, gain: float = 10.0) -> np.ndarray:
+    """
+    Action of a scripted point-mass controller that follows the shortest grid path to the goal.
+
+    It steers towards :meth:`MazeGrid.waypoint` (the next cell centre on the shortest path, the goal
+    itself in the goal's cell) with a proportional-derivative force ``gain * (target - xy) - velocity``,
+    clipped to the action bounds [-1, 1].
+
+    :param grid: the maze grid (cell size 1, the point mass's)
+    :param observation: the point mass's observation ``[x, y, vx, vy]``
+    :param goal_xy: the goal's xy (``desired_goal[:2]``)
+    :param gain: the proportional gain (force per unit of distance)
+    :return: the action, shape (2,)
+    """
+    observation = np.asarray(observation, dtype=np.float64)
+    xy, velocity = observation[:2], observation[2:4]
+    target = grid.waypoint(xy, np.asarray(goal_xy, dtype=np.float64)[:2])
+    return np.clip(gain * (target - xy) - velocity, -1.0, 1.0)
 
 
 class _MazeVEMixin:
@@ -191,7 +216,7 @@ class _MazeVEMixin:
 
     def _check_kwargs(self, kwargs: dict[str, Any]) -> None:
         fixed = {
-            "maze_map": "pass maze='U' | 'S' | 'W' | 'Pi' or a map as `maze`",
+            "maze_map": "pass a maze name ('U', 'S', 'W', 'Pi', 'Large', 'Giant') or a map as `maze`",
             "reward_type": "the reward is sparse (paper §3.1)",
             "continuing_task": "use terminate_on_success",
             "reset_target": "a VE episode has one goal (the goal never moves)",
@@ -215,8 +240,7 @@ class _MazeVEMixin:
         self.grid = grid
         self.oracle = MazeOracle(grid, nominal_observation, observation_xy_indices, goal_type)
         self.goal_type = goal_type
-        tasks = [name for name in TASKS if name not in ("same_side", "cross_side") or grid.sides]
-        self._task_pairs = {name: grid.task_pairs(name) for name in tasks}
+        self._task_pairs = {name: grid.task_pairs(name) for name in TASKS if grid.has_tasks(name)}
         self._check_task(task)
         self.task = task
         self._episode_task = task
@@ -240,6 +264,8 @@ class _MazeVEMixin:
         if task not in TASKS:
             raise ValueError(f"Unknown task {task!r}: expected one of {TASKS}.")
         if task not in self._task_pairs:
+            if task == "far":
+                raise ValueError(f"Task 'far' needs two cells more than {STITCH_CELLS} cells apart: this maze has none.")
             raise ValueError(f"Task {task!r} needs the maze's sides: only the U-maze has them (paper Fig. 8).")
 
     # ------------------------------------------------------------------ task sampling
@@ -351,13 +377,15 @@ class _MazeVEMixin:
 
 
 _DOC_PARAMS = """
-    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``; :data:`~sb3_ve.envs.maze_grid.MAZE_MAPS`)
+    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``, ``"Large"``, ``"Giant"``; :data:`~sb3_ve.envs.maze_grid.MAZE_MAPS`)
         or a map of ``1`` wall / ``0`` free / ``"r"`` hardest-task start cells
     :param task: task distribution of the resets: ``"uniform"`` (training: start and goal cells
         uniform over ordered pairs of distinct free cells, as gymnasium-robotics draws them),
-        ``"hardest"`` (start at ``r``, goal at the free cell farthest from it by shortest path),
-        ``"same_side"`` / ``"cross_side"`` (U-maze only: constrained training / evaluation tasks of
-        paper Fig. 8, sides in :data:`~sb3_ve.envs.maze_grid.U_MAZE_SIDES`)
+        ``"hardest"`` (start at ``r``, goal at the free cell farthest from it by shortest path; maps
+        without ``r``: the farthest pair), ``"same_side"`` / ``"cross_side"`` (U-maze only: constrained
+        training / evaluation tasks of paper Fig. 8, sides in :data:`~sb3_ve.envs.maze_grid.U_MAZE_SIDES`),
+        ``"stitch"`` / ``"far"`` (cells at most / more than :data:`~sb3_ve.envs.maze_grid.STITCH_CELLS`
+        apart by shortest path: stitching training / evaluation tasks)
     :param goal_type: ``"xy"`` (goal = agent xy) or ``"full_state"`` (goal = ``[x, y, observation]``)
     :param terminate_on_success: end the episode (``terminated=True``) when the goal is reached
         (gymnasium-robotics' ``continuing_task=False``); by default episodes only end by time limit
@@ -376,16 +404,18 @@ class PointMazeVEEnv(_MazeVEMixin, PointMazeEnv):
     ``desired_goal = [gx, gy, gx, gy, 0, 0]``. Sparse 1/0 reward (the registered ids add
     :class:`~sb3_ve.envs.wrappers.MinusOneRewardWrapper`). See :mod:`sb3_ve.envs.mazes`.
 
-    The ball needs about 23 steps per cell (MuJoCo time step 0.01 s). With gamma = 0.99 the long tasks
-    of S, W and Pi (315-355 steps) sit near the clamp of ``|V|`` at 100, where VESAC's distance can
-    hardly tell them apart; ``action_repeat`` shortens every horizon by its factor.
+    One simulation step is MuJoCo's 0.01 s. At ``action_repeat=1`` (gymnasium-robotics' and the ``-v0``
+    ids' control rate, 100 Hz) the hardest tasks of S, W and Pi take several times the critic's horizon
+    1 / (1 - gamma) = 100 steps at gamma = 0.99, so ``|V|`` sits near its clamp at 100 on them;
+    ``action_repeat`` shortens every horizon by its factor. The ``-v1`` ids use
+    :data:`~sb3_ve.envs.registration.POINT_MAZE_ACTION_REPEAT` (20 Hz, the Ant's control rate).
 """
         + _DOC_PARAMS
         + """    :param action_repeat: apply each action this many times (a frame skip); one env step then covers
         ``action_repeat`` simulation steps, and the observation, reward and success are those after the last
         of them. 1 (default) keeps gymnasium-robotics' (and the paper's) dynamics. Scale
         ``max_episode_steps`` down with it, e.g. ``gym.make("sb3_ve/PointMaze-U-v0", action_repeat=4,
-        max_episode_steps=75)``
+        max_episode_steps=75)``; the ``-v1`` ids set both
     :param kwargs: passed to ``PointMazeEnv`` (e.g. ``camera_id``, ``width``, ``height``)
     """
     )

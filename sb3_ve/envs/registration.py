@@ -20,7 +20,20 @@ task="hardest", terminate_on_success=True)``.
 Episode lengths (``max_episode_steps``): 600 for the Ant on every maze (paper App. F.3); for the
 point mass 50 steps per cell of the hardest task's shortest path, :data:`POINT_MAZE_EPISODE_STEPS`
 (U 300 = gymnasium-robotics' ``PointMaze_UMaze-v3``, S 800, W 700, Pi 700): about 2.5 times the
-steps a waypoint controller along the shortest path needs for the hardest task.
+steps a waypoint controller along the shortest path (:func:`~sb3_ve.envs.mazes.waypoint_action`)
+needs for the hardest task.
+
+Point mass at a coarser control rate, ``sb3_ve/PointMaze-{M}[-FullState][-{Task}]-v1`` (``{M}`` one of
+:data:`POINT_MAZES_V1`: the four above and the big ``Large`` (gymnasium-robotics' ``LARGE_MAZE``) and
+``Giant`` (OGBench's giant maze)): each action is applied for :data:`POINT_MAZE_ACTION_REPEAT` = 5
+simulation steps (0.05 s, 20 Hz: the control period of gymnasium-robotics' AntMaze), so that the
+hardest tasks of U, S, W and Pi take well under the critic's horizon 1 / (1 - gamma) = 100 steps;
+the big mazes' hardest tasks are long because the mazes are big. Episodes last 10 steps per cell
+of the hardest task's shortest path (v0's rule at 5 simulation steps per env step),
+:data:`POINT_MAZE_V1_EPISODE_STEPS`. The tasks are those of v0 (``-Hardest``, and for the U-maze
+``-Constrained`` / ``-CrossSide``) and, for the big mazes, the stitching split: ``-Stitch`` trains on
+tasks at most :data:`~sb3_ve.envs.maze_grid.STITCH_CELLS` = 4 cells apart by shortest path (the
+distance of OGBench's stitch datasets) and ``-Far`` evaluates on tasks farther apart.
 
 ``sb3_ve/Reacher7DoF-v0``: :class:`~sb3_ve.envs.reacher.Reacher7DoFEnv`, 100 steps (paper App. F.1),
 -1/0 rewards natively; :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper` outermost exposes its
@@ -39,16 +52,34 @@ from gymnasium.envs.registration import WrapperSpec
 
 from sb3_ve.envs.wrappers import GoalMethodsWrapper, MinusOneRewardWrapper
 
+#: the mazes of the ``-v0`` ids (both agents)
 MAZES = ("U", "S", "W", "Pi")
+#: the mazes of the point mass's ``-v1`` ids
+POINT_MAZES_V1 = ("U", "S", "W", "Pi", "Large", "Giant")
+#: the mazes of the ``-v1`` stitching split (``-Stitch`` / ``-Far``)
+STITCH_MAZES = ("Large", "Giant")
 #: Ant episodes last 600 steps on every maze (paper App. F.3)
 ANT_MAZE_EPISODE_STEPS = 600
 #: point-mass episode lengths: 50 steps per cell of the hardest task's shortest path (6, 16, 14, 14 cells)
 POINT_MAZE_EPISODE_STEPS = {"U": 300, "S": 800, "W": 700, "Pi": 700}
+#: simulation steps per env step of the point mass's ``-v1`` ids (0.05 s, 20 Hz)
+POINT_MAZE_ACTION_REPEAT = 5
+#: point-mass ``-v1`` episode lengths: 10 steps per cell of the hardest task's shortest path (6, 16, 14, 14, 19, 31 cells)
+POINT_MAZE_V1_EPISODE_STEPS = {"U": 60, "S": 160, "W": 140, "Pi": 140, "Large": 190, "Giant": 310}
+#: versions of the maze ids
+VERSIONS = (0, 1)
 REACHER_EPISODE_STEPS = 100
 PIXEL_PUSH_EPISODE_STEPS = 50
 
 _ENTRY_POINTS = {"PointMaze": "sb3_ve.envs.mazes:PointMazeVEEnv", "AntMaze": "sb3_ve.envs.mazes:AntMazeVEEnv"}
-_TASK_SUFFIXES = {"uniform": "", "hardest": "-Hardest", "same_side": "-Constrained", "cross_side": "-CrossSide"}
+_TASK_SUFFIXES = {
+    "uniform": "",
+    "hardest": "-Hardest",
+    "same_side": "-Constrained",
+    "cross_side": "-CrossSide",
+    "stitch": "-Stitch",
+    "far": "-Far",
+}
 _MINUS_ONE = WrapperSpec(
     name=MinusOneRewardWrapper.class_name(),
     entry_point=f"{MinusOneRewardWrapper.__module__}:{MinusOneRewardWrapper.__name__}",
@@ -61,39 +92,71 @@ _GOAL_METHODS = WrapperSpec(
 )
 
 
-def maze_env_id(agent: str = "PointMaze", maze: str = "U", goal_type: str = "xy", task: str = "uniform") -> str:
+def maze_env_id(
+    agent: str = "PointMaze", maze: str = "U", goal_type: str = "xy", task: str = "uniform", version: int = 0
+) -> str:
     """
     Registered id of a maze task.
 
-    :param agent: ``"PointMaze"`` or ``"AntMaze"``
-    :param maze: ``"U"``, ``"S"``, ``"W"`` or ``"Pi"``
+    :param agent: ``"PointMaze"`` or ``"AntMaze"`` (version 1: ``"PointMaze"`` only)
+    :param maze: version 0: ``"U"``, ``"S"``, ``"W"`` or ``"Pi"``; version 1 also ``"Large"`` and ``"Giant"``
     :param goal_type: ``"xy"`` or ``"full_state"``
-    :param task: ``"uniform"``, ``"hardest"``, or for the U-maze ``"same_side"`` / ``"cross_side"``
-    :return: e.g. ``"sb3_ve/AntMaze-U-FullState-Hardest-v0"``
+    :param task: ``"uniform"``, ``"hardest"``, for the U-maze ``"same_side"`` / ``"cross_side"``, for
+        the big mazes of version 1 ``"stitch"`` / ``"far"``
+    :param version: 0 (the paper's control rate) or 1 (the point mass at :data:`POINT_MAZE_ACTION_REPEAT`)
+    :return: e.g. ``"sb3_ve/AntMaze-U-FullState-Hardest-v0"``, ``"sb3_ve/PointMaze-Giant-Stitch-v1"``
     """
+    if version not in VERSIONS:
+        raise ValueError(f"Unknown version {version!r}: expected one of {VERSIONS}.")
     if agent not in _ENTRY_POINTS:
         raise ValueError(f"Unknown agent {agent!r}: expected one of {sorted(_ENTRY_POINTS)}.")
-    if maze not in MAZES:
-        raise ValueError(f"Unknown maze {maze!r}: expected one of {MAZES}.")
+    if version == 1 and agent != "PointMaze":
+        raise ValueError(f"Version 1 ids exist for the point mass only ('PointMaze'), got agent {agent!r}.")
+    mazes = MAZES if version == 0 else POINT_MAZES_V1
+    if maze not in mazes:
+        raise ValueError(f"Unknown maze {maze!r} for version {version}: expected one of {mazes}.")
     if goal_type not in ("xy", "full_state"):
         raise ValueError(f"Unknown goal_type {goal_type!r}: expected 'xy' or 'full_state'.")
     if task not in _TASK_SUFFIXES:
         raise ValueError(f"Unknown task {task!r}: expected one of {tuple(_TASK_SUFFIXES)}.")
-    if task in ("same_side", "cross_side") and maze != "U":
-        raise ValueError(f"Task {task!r} exists for the U-maze only (paper Fig. 8), got maze {maze!r}.")
+    if task not in _maze_tasks(maze, version):
+        if task in ("same_side", "cross_side"):
+            raise ValueError(f"Task {task!r} exists for the U-maze only (paper Fig. 8), got maze {maze!r}.")
+        raise ValueError(f"Task {task!r} exists for the version 1 mazes {STITCH_MAZES} only, got maze {maze!r}, version {version}.")
     goal = "-FullState" if goal_type == "full_state" else ""
-    return f"sb3_ve/{agent}-{maze}{goal}{_TASK_SUFFIXES[task]}-v0"
+    return f"sb3_ve/{agent}-{maze}{goal}{_TASK_SUFFIXES[task]}-v{version}"
 
 
-def maze_env_ids() -> list[str]:
-    """All registered maze ids."""
-    ids = []
-    for agent in _ENTRY_POINTS:
-        for maze in MAZES:
-            for goal_type in ("xy", "full_state"):
-                tasks = ("uniform", "hardest", "same_side", "cross_side") if maze == "U" else ("uniform", "hardest")
-                ids += [maze_env_id(agent, maze, goal_type, task) for task in tasks]
-    return ids
+def _maze_tasks(maze: str, version: int) -> tuple[str, ...]:
+    """The tasks with a registered id on a maze."""
+    if maze == "U":
+        return ("uniform", "hardest", "same_side", "cross_side")
+    if version == 1 and maze in STITCH_MAZES:
+        return ("uniform", "hardest", "stitch", "far")
+    return ("uniform", "hardest")
+
+
+def _maze_variants(version: int) -> list[tuple[str, str, str, str]]:
+    """(agent, maze, goal type, task) of every registered id of a version."""
+    agents = tuple(_ENTRY_POINTS) if version == 0 else ("PointMaze",)
+    mazes = MAZES if version == 0 else POINT_MAZES_V1
+    return [
+        (agent, maze, goal_type, task)
+        for agent in agents
+        for maze in mazes
+        for goal_type in ("xy", "full_state")
+        for task in _maze_tasks(maze, version)
+    ]
+
+
+def maze_env_ids(version: int | None = None) -> list[str]:
+    """
+    Registered maze ids.
+
+    :param version: 0 or 1 for the ids of one version; None (default) for all
+    """
+    versions = VERSIONS if version is None else (version,)
+    return [maze_env_id(*variant, version=v) for v in versions for variant in _maze_variants(v)]
 
 
 def _register(env_id: str, **kwargs) -> None:
@@ -103,19 +166,22 @@ def _register(env_id: str, **kwargs) -> None:
 
 def register_envs() -> None:
     """Register all ids (idempotent: ids already registered are left as they are)."""
-    for agent, entry_point in _ENTRY_POINTS.items():
-        for maze in MAZES:
-            steps = ANT_MAZE_EPISODE_STEPS if agent == "AntMaze" else POINT_MAZE_EPISODE_STEPS[maze]
-            for goal_type in ("xy", "full_state"):
-                tasks = ("uniform", "hardest", "same_side", "cross_side") if maze == "U" else ("uniform", "hardest")
-                for task in tasks:
-                    _register(
-                        maze_env_id(agent, maze, goal_type, task),
-                        entry_point=entry_point,
-                        kwargs={"maze": maze, "task": task, "goal_type": goal_type},
-                        max_episode_steps=steps,
-                        additional_wrappers=(_MINUS_ONE,),
-                    )
+    for agent, maze, goal_type, task in _maze_variants(0):
+        _register(
+            maze_env_id(agent, maze, goal_type, task),
+            entry_point=_ENTRY_POINTS[agent],
+            kwargs={"maze": maze, "task": task, "goal_type": goal_type},
+            max_episode_steps=ANT_MAZE_EPISODE_STEPS if agent == "AntMaze" else POINT_MAZE_EPISODE_STEPS[maze],
+            additional_wrappers=(_MINUS_ONE,),
+        )
+    for agent, maze, goal_type, task in _maze_variants(1):
+        _register(
+            maze_env_id(agent, maze, goal_type, task, version=1),
+            entry_point=_ENTRY_POINTS[agent],
+            kwargs={"maze": maze, "task": task, "goal_type": goal_type, "action_repeat": POINT_MAZE_ACTION_REPEAT},
+            max_episode_steps=POINT_MAZE_V1_EPISODE_STEPS[maze],
+            additional_wrappers=(_MINUS_ONE,),
+        )
     _register(
         "sb3_ve/Reacher7DoF-v0",
         entry_point="sb3_ve.envs.reacher:Reacher7DoFEnv",
