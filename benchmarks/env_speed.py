@@ -17,7 +17,8 @@ pairs of the sb3-ve env's extra time per step (task sampling, full-state goals,
 ``MinusOneRewardWrapper``) relative to the base. The issue's budget is 20 %.
 
 By default the point mass runs on every maze (xy and full-state goals) and the Ant on the U-maze;
-``--all`` times every registered id (the hardest-task, constrained and cross-side ids step through
+``--all`` times every registered ``-v0`` id (the ``-v1`` ids repeat each action, so their steps are not
+the base's; the hardest-task, constrained and cross-side ids step through
 the same code and differ only in their resets). Absolute numbers vary from run to run on the shared
 2-core CI VMs; compare the ratios.
 """
@@ -113,7 +114,7 @@ def main() -> None:
     parser.add_argument("--out", type=str, default=None, help="write the results as JSON to this file")
     args = parser.parse_args()
 
-    ids = [*maze_env_ids(), REACHER_ID] if args.all else default_ids()
+    ids = [*maze_env_ids(version=0), REACHER_ID] if args.all else default_ids()
     print(f"{'env':45s} {'steps/s':>9s}   {'base env':20s} {'steps/s':>9s} {'overhead':>9s}")
     results = []
     for env_id in ids:

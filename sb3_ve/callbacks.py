@@ -27,7 +27,7 @@ Optionally (``stop_metric``) it ends training early, once a success rate has bee
 into ``log_path``.
 
 The evaluation envs come from the training id (:func:`goal_eval_env_ids`): the registered
-``-Hardest-v0`` / ``-CrossSide-v0`` ids of :mod:`sb3_ve.envs.registration`.
+``-Hardest`` / ``-CrossSide`` / ``-Far`` ids of :mod:`sb3_ve.envs.registration` of the same version.
 """
 
 from __future__ import annotations
@@ -83,8 +83,8 @@ def read_evaluations(path: str | Path) -> dict[str, np.ndarray]:
 
 
 _MAZE_ID = re.compile(
-    r"^sb3_ve/(?P<agent>PointMaze|AntMaze)-(?P<maze>U|S|W|Pi)(?P<full>-FullState)?"
-    r"(?P<task>-Hardest|-Constrained|-CrossSide)?-v0$"
+    r"^sb3_ve/(?P<agent>PointMaze|AntMaze)-(?P<maze>U|S|W|Pi|Large|Giant)(?P<full>-FullState)?"
+    r"(?P<task>-Hardest|-Constrained|-CrossSide|-Stitch|-Far)?-v(?P<version>[01])$"
 )
 
 
@@ -92,26 +92,30 @@ def goal_eval_env_ids(env_id: str) -> dict[str, str]:
     """
     Registered ids of the evaluation envs of a training id.
 
-    * mazes ``sb3_ve/{Agent}-{M}[-FullState][-Constrained]-v0``: ``random`` is the maze's uniform-task id
-      (random start and goal cells over the whole maze, also for the constrained training id),
-      ``hardest`` its ``-Hardest-v0`` id, and for the constrained U-maze ``cross_side`` its
-      ``-CrossSide-v0`` id;
+    * mazes ``sb3_ve/{Agent}-{M}[-FullState][-Constrained|-Stitch]-v{0,1}``: ``random`` is the maze's
+      uniform-task id of the same version (random start and goal cells over the whole maze, also for
+      the constrained and stitching training ids), ``hardest`` its ``-Hardest`` id, for the
+      constrained U-maze ``cross_side`` its ``-CrossSide`` id and for the stitching split of the big
+      mazes (``-Stitch-v1``) ``far`` its ``-Far-v1`` id;
     * any other id (``sb3_ve/Reacher7DoF-v0``, ``FetchReach-v4``, ...): ``random`` only, the id itself.
 
     :param env_id: the training env id
     :return: evaluation task name -> env id
+    :raises ValueError: for a maze id of a maze, task or version that has no registered id
     """
     match = _MAZE_ID.match(env_id)
     if match is None:
         return {"random": env_id}
-    agent, maze = match["agent"], match["maze"]
+    agent, maze, version = match["agent"], match["maze"], int(match["version"])
     goal_type = "full_state" if match["full"] else "xy"
     ids = {
-        "random": maze_env_id(agent, maze, goal_type, "uniform"),
-        "hardest": maze_env_id(agent, maze, goal_type, "hardest"),
+        "random": maze_env_id(agent, maze, goal_type, "uniform", version),
+        "hardest": maze_env_id(agent, maze, goal_type, "hardest", version),
     }
     if match["task"] in ("-Constrained", "-CrossSide"):
-        ids["cross_side"] = maze_env_id(agent, maze, goal_type, "cross_side")
+        ids["cross_side"] = maze_env_id(agent, maze, goal_type, "cross_side", version)
+    if match["task"] in ("-Stitch", "-Far"):
+        ids["far"] = maze_env_id(agent, maze, goal_type, "far", version)
     return ids
 
 

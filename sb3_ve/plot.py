@@ -49,9 +49,11 @@ METRIC_LABELS = {
     "success_random": "success rate, random tasks",
     "success_hardest": "success rate, hardest task",
     "success_cross_side": "success rate, cross-side tasks",
+    "success_far": "success rate, far tasks",
     "final_distance_random": "final xy distance, random tasks",
     "final_distance_hardest": "final xy distance, hardest task",
     "final_distance_cross_side": "final xy distance, cross-side tasks",
+    "final_distance_far": "final xy distance, far tasks",
     "subgoal_mse": "subgoal error to the oracle (MSE, xy)",
 }
 

@@ -97,6 +97,11 @@ def _expected_env_ids() -> set[str]:
         for goal in ("", "-FullState"):
             ids |= {f"sb3_ve/{agent}-{maze}{goal}-v0" for maze in ("U", "S", "W", "Pi")}
             ids.add(f"sb3_ve/{agent}-U{goal}-Constrained-v0")
+    # the point mass at 5 simulation steps per env step, with the big mazes and their stitching split
+    for goal in ("", "-FullState"):
+        ids |= {f"sb3_ve/PointMaze-{maze}{goal}-v1" for maze in ("U", "S", "W", "Pi", "Large", "Giant")}
+        ids |= {f"sb3_ve/PointMaze-{maze}{goal}-Stitch-v1" for maze in ("Large", "Giant")}
+        ids.add(f"sb3_ve/PointMaze-U{goal}-Constrained-v1")
     return ids
 
 

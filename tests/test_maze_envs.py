@@ -238,7 +238,7 @@ def test_time_limits():
 
 
 def test_all_ids_registered_and_made():
-    ids = maze_env_ids()
+    ids = maze_env_ids(version=0)
     assert len(ids) == 40 and len(set(ids)) == 40
     assert "sb3_ve/Reacher7DoF-v0" in gym.registry
     for env_id in ids:

@@ -10,10 +10,11 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
     env = gym.make("sb3_ve/AntMaze-U-FullState-v0")
     oracle = env.unwrapped.oracle_subgoal  # VESAC(subgoal_source="oracle", subgoal_oracle=oracle)
 
-* :mod:`sb3_ve.envs.maze_grid`: the U, S, W and Π maps, BFS distances, hardest tasks, U-maze sides,
-  oracle-subgoal midpoints;
+* :mod:`sb3_ve.envs.maze_grid`: the U, S, W, Π, Large and Giant maps, BFS distances, hardest tasks,
+  U-maze sides, the stitching split, oracle-subgoal midpoints;
 * :mod:`sb3_ve.envs.mazes`: :class:`PointMazeVEEnv`, :class:`AntMazeVEEnv` (gymnasium-robotics
-  subclasses) and :class:`MazeOracle` / :func:`make_maze_oracle`;
+  subclasses), :class:`MazeOracle` / :func:`make_maze_oracle` and the scripted point-mass
+  controller :func:`waypoint_action`;
 * :mod:`sb3_ve.envs.reacher`: :class:`Reacher7DoFEnv` on gymnasium's Pusher arm;
 * :mod:`sb3_ve.envs.pixel_push`: :class:`FetchPixelPushEnv`, image-based pushing (the paper's Sawyer
   push task) on gymnasium-robotics' Fetch arm. Imported first: on Linux it sets ``MUJOCO_GL=egl``
@@ -26,7 +27,7 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
 from sb3_ve.envs.pixel_push import FetchPixelPushEnv
 
 # isort: split
-from sb3_ve.envs.maze_grid import MAZE_MAPS, TASKS, U_MAZE_SIDES, MazeGrid
+from sb3_ve.envs.maze_grid import MAZE_MAPS, STITCH_CELLS, TASKS, U_MAZE_SIDES, MazeGrid
 from sb3_ve.envs.mazes import (
     ANT_NOMINAL_OBSERVATION,
     GOAL_TYPES,
@@ -34,11 +35,14 @@ from sb3_ve.envs.mazes import (
     MazeOracle,
     PointMazeVEEnv,
     make_maze_oracle,
+    waypoint_action,
 )
 from sb3_ve.envs.reacher import Reacher7DoFEnv
 from sb3_ve.envs.registration import (
     ANT_MAZE_EPISODE_STEPS,
+    POINT_MAZE_ACTION_REPEAT,
     POINT_MAZE_EPISODE_STEPS,
+    POINT_MAZE_V1_EPISODE_STEPS,
     maze_env_id,
     maze_env_ids,
     register_envs,
@@ -52,7 +56,10 @@ __all__ = [
     "ANT_NOMINAL_OBSERVATION",
     "GOAL_TYPES",
     "MAZE_MAPS",
+    "POINT_MAZE_ACTION_REPEAT",
     "POINT_MAZE_EPISODE_STEPS",
+    "POINT_MAZE_V1_EPISODE_STEPS",
+    "STITCH_CELLS",
     "TASKS",
     "U_MAZE_SIDES",
     "AntMazeVEEnv",
@@ -67,4 +74,5 @@ __all__ = [
     "maze_env_id",
     "maze_env_ids",
     "register_envs",
+    "waypoint_action",
 ]

@@ -58,6 +58,9 @@ POINT_NOMINAL_OBSERVATION = np.zeros(4)
 ANT_NOMINAL_OBSERVATION = np.concatenate([[0.75, 1.0, 0.0, 0.0, 0.0], np.zeros(8), np.zeros(14)])
 #: indices of the observation that hold the agent's xy (written with the goal xy in a goal observation)
 OBSERVATION_XY_INDICES = {"point": (0, 1), "ant": ()}
+# gymnasium-robotics' PointMaze camera: distance 12.5 for its large maze (9 x 12 cells); bigger maps scale it
+_CAMERA_DISTANCE = 12.5
+_CAMERA_MAP_SIZE = (9, 12)
 
 
 class MazeOracle:
@@ -377,8 +380,8 @@ class _MazeVEMixin:
 
 
 _DOC_PARAMS = """
-    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``, ``"Large"``, ``"Giant"``; :data:`~sb3_ve.envs.maze_grid.MAZE_MAPS`)
-        or a map of ``1`` wall / ``0`` free / ``"r"`` hardest-task start cells
+    :param maze: maze name (``"U"``, ``"S"``, ``"W"``, ``"Pi"``, ``"Large"``, ``"Giant"``;
+        :data:`~sb3_ve.envs.maze_grid.MAZE_MAPS`) or a map of ``1`` wall / ``0`` free / ``"r"`` hardest-task start cells
     :param task: task distribution of the resets: ``"uniform"`` (training: start and goal cells
         uniform over ordered pairs of distinct free cells, as gymnasium-robotics draws them),
         ``"hardest"`` (start at ``r``, goal at the free cell farthest from it by shortest path; maps
@@ -448,6 +451,9 @@ class PointMazeVEEnv(_MazeVEMixin, PointMazeEnv):
             **kwargs,
         )
         self._setup(grid, task, goal_type, POINT_NOMINAL_OBSERVATION, OBSERVATION_XY_INDICES["point"], position_noise_range)
+        scale = max(grid.n_rows / _CAMERA_MAP_SIZE[0], grid.n_cols / _CAMERA_MAP_SIZE[1])
+        if scale > 1:  # a map bigger than gymnasium-robotics' large maze: move the camera back to show all of it
+            self.point_env.mujoco_renderer.default_cam_config = {"distance": 1.2 * _CAMERA_DISTANCE * scale}
         EzPickle.__init__(
             self,
             maze=maze,

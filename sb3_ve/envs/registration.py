@@ -122,7 +122,9 @@ def maze_env_id(
     if task not in _maze_tasks(maze, version):
         if task in ("same_side", "cross_side"):
             raise ValueError(f"Task {task!r} exists for the U-maze only (paper Fig. 8), got maze {maze!r}.")
-        raise ValueError(f"Task {task!r} exists for the version 1 mazes {STITCH_MAZES} only, got maze {maze!r}, version {version}.")
+        raise ValueError(
+            f"Task {task!r} exists for the version 1 mazes {STITCH_MAZES} only, got maze {maze!r}, version {version}."
+        )
     goal = "-FullState" if goal_type == "full_state" else ""
     return f"sb3_ve/{agent}-{maze}{goal}{_TASK_SUFFIXES[task]}-v{version}"
 

@@ -75,3 +75,25 @@ sb3_ve/AntMaze-U-v0: &ant-xy
 sb3_ve/AntMaze-U-FullState-v0: *ant-xy
 sb3_ve/AntMaze-U-Constrained-v0: *ant-xy
 sb3_ve/AntMaze-U-FullState-Constrained-v0: *ant-xy
+
+# ---------------------------------------------------------------- PointMaze -v1 (5 simulation steps per env step)
+# The -v0 entries' values, so that gamma, tau, networks and batch stay identical across methods: U and the
+# constrained U take U's, the other mazes (Large and Giant and their stitching split too) those of S, W and Pi.
+sb3_ve/PointMaze-U-v1: *point-xy
+sb3_ve/PointMaze-S-v1: *point-xy-large
+sb3_ve/PointMaze-W-v1: *point-xy-large
+sb3_ve/PointMaze-Pi-v1: *point-xy-large
+sb3_ve/PointMaze-Large-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-v1: *point-xy-large
+sb3_ve/PointMaze-U-Constrained-v1: *point-xy
+sb3_ve/PointMaze-Large-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-U-FullState-v1: *point-full
+sb3_ve/PointMaze-S-FullState-v1: *point-full-large
+sb3_ve/PointMaze-W-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Pi-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Large-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-v1: *point-full-large
+sb3_ve/PointMaze-U-FullState-Constrained-v1: *point-full
+sb3_ve/PointMaze-Large-FullState-Stitch-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-Stitch-v1: *point-full-large

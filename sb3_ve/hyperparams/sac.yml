@@ -110,3 +110,25 @@ sb3_ve/PixelPush-v0:
     virtual_fraction: 0.0             # HER only
   policy_kwargs: "dict(net_arch=[128, 128], features_extractor_class=ImageGoalExtractor)"   # SB3: one encoder each for actor and critic
   monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+# ---------------------------------------------------------------- PointMaze -v1 (5 simulation steps per env step)
+# The -v0 entries' values, so that gamma, tau, networks and batch stay identical across methods: U and the
+# constrained U take U's, the other mazes (Large and Giant and their stitching split too) those of S, W and Pi.
+sb3_ve/PointMaze-U-v1: *point-xy
+sb3_ve/PointMaze-S-v1: *point-xy-large
+sb3_ve/PointMaze-W-v1: *point-xy-large
+sb3_ve/PointMaze-Pi-v1: *point-xy-large
+sb3_ve/PointMaze-Large-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-v1: *point-xy-large
+sb3_ve/PointMaze-U-Constrained-v1: *point-xy
+sb3_ve/PointMaze-Large-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-U-FullState-v1: *point-full
+sb3_ve/PointMaze-S-FullState-v1: *point-full-large
+sb3_ve/PointMaze-W-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Pi-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Large-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-v1: *point-full-large
+sb3_ve/PointMaze-U-FullState-Constrained-v1: *point-full
+sb3_ve/PointMaze-Large-FullState-Stitch-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-Stitch-v1: *point-full-large
