@@ -170,7 +170,7 @@ def test_sdist_and_wheel_build_and_the_wheel_installs(tmp_path):
     with tarfile.open(sdists[0]) as sdist:
         prefix = f"sb3_ve-{version}/"
         in_sdist = {member.name[len(prefix) :] for member in sdist.getmembers() if member.isfile()}
-    wanted = expected | {"README.md", "setup.cfg", "pyproject.toml", "MANIFEST.in", "tox.ini", "docs/conf.py"}
+    wanted = expected | {"README.md", "CHANGELOG.md", "setup.cfg", "pyproject.toml", "MANIFEST.in", "tox.ini", "docs/conf.py"}
     missing = sorted(name for name in wanted if (project / name).exists() and name not in in_sdist)
     assert not missing, f"the sdist lacks {missing}"
 
