@@ -377,7 +377,8 @@ class MazeGrid:
         :return: the centre of the next cell on the shortest path between their cells, or ``goal_xy``
             itself once the agent is in the goal's cell
         """
-        path = self.shortest_path(self.xy_to_cell(xy), self.xy_to_cell(goal_xy))
+        start, goal = (tuple(int(c) for c in self.xy_to_cell(point)) for point in (xy, goal_xy))
+        path = self.shortest_path(start, goal)
         return np.asarray(goal_xy, dtype=np.float64).copy() if len(path) == 1 else self.cell_to_xy(path[1])
 
     def same_side(self, a: Sequence[int], b: Sequence[int]) -> bool:
