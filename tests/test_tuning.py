@@ -31,6 +31,7 @@ from sb3_ve.tuning import (
     SEARCH_SPACES,
     TuningConfig,
     best_hyperparams_entry,
+    check_metric,
     evaluation_score,
     merge_hyperparams,
     objective_value,
@@ -151,10 +152,13 @@ def test_scores_combine_success_rates():
     assert objective_value(rows, TuningConfig(last_evaluations=2)) == pytest.approx((0.3 + 0.75) / 2)
     assert objective_value(rows, TuningConfig(metric="random", last_evaluations=5)) == pytest.approx(1.6 / 3)
     assert math.isnan(objective_value([], TuningConfig()))
+    assert evaluation_score({"success_random": 1.0, "success_far": 0.0}) == 0.5  # every success column counts
     with pytest.raises(ValueError, match="cross_side"):
         evaluation_score(rows[0], "cross_side")
-    with pytest.raises(ValueError, match="--tune-metric"):
-        TuningConfig(metric="reward")
+    check_metric("hardest", ["random", "hardest"])
+    for metric in ("reward", "cross_side"):
+        with pytest.raises(ValueError, match="--tune-metric"):
+            check_metric(metric, ["random", "hardest"])
 
 
 def test_any_pruner_prunes_when_one_does():

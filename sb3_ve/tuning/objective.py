@@ -4,8 +4,9 @@ The tuning objective: goal success of the goal evaluation, reported to Optuna fo
 A trial's score is computed from the rows of :class:`~sb3_ve.callbacks.GoalEvalCallback`:
 
 1. each evaluation's score combines its success columns (``success_random``, ``success_hardest``,
-   ``success_cross_side``, those the env has) by :attr:`TuningConfig.metric`: ``"mean"`` (default) is their
-   mean, ``"min"`` the smallest, a task name (``"random"``, ``"hardest"``, ``"cross_side"``) that task's rate;
+   ``success_cross_side``, ``success_far``: those of the env's tasks, :func:`~sb3_ve.callbacks.goal_eval_env_ids`)
+   by :attr:`TuningConfig.metric`: ``"mean"`` (default) is their mean, ``"min"`` the smallest, a task name
+   (``"random"``, ``"hardest"``, ...) that task's rate;
 2. :class:`GoalTrialEvalCallback` reports every evaluation's score to the trial (``trial.report(score,
    step)``, the step being the evaluation's index 1, 2, ...) and stops training when the pruner says so;
 3. the trial's value is the mean score of the last :attr:`TuningConfig.last_evaluations` evaluations.
@@ -23,10 +24,12 @@ import gymnasium as gym
 import optuna
 from optuna.pruners import BasePruner
 
-from sb3_ve.callbacks import EVAL_TASKS, GoalEvalCallback
+from sb3_ve.callbacks import GoalEvalCallback
 
-#: values of :attr:`TuningConfig.metric`
-METRICS = ("mean", "min", *EVAL_TASKS)
+#: values of :attr:`TuningConfig.metric` that combine the tasks (any other value names one task)
+METRICS = ("mean", "min")
+#: prefix of the success columns of an evaluation row
+SUCCESS_PREFIX = "success_"
 
 
 @dataclass(frozen=True)
@@ -35,8 +38,8 @@ class TuningConfig:
     Settings of the goal-success objective of ``-optimize``.
 
     :param metric: how an evaluation's success rates make its score: ``"mean"`` (mean over the evaluated
-        tasks: random, hardest and cross-side where the env has them), ``"min"``, or one task
-        (``"random"``, ``"hardest"``, ``"cross_side"``)
+        tasks: random, hardest, cross-side, far, those the env has), ``"min"``, or one task (``"random"``,
+        ``"hardest"``, ...; :func:`check_metric` checks it against the env's tasks)
     :param last_evaluations: the trial's value is the mean score of this many last evaluations
     :param prune_below: also prune a trial whose score is below this value (Optuna's ``ThresholdPruner``,
         after the same warm-up as RL Zoo's median pruner); None: only RL Zoo's ``--pruner``
@@ -51,8 +54,8 @@ class TuningConfig:
     heartbeat_interval: int = 60
 
     def __post_init__(self) -> None:
-        if self.metric not in METRICS:
-            raise ValueError(f"The tuning metric must be one of {METRICS}, got {self.metric!r} (--tune-metric).")
+        if not self.metric:
+            raise ValueError("The tuning metric must be 'mean', 'min' or a task name, got '' (--tune-metric).")
         if self.last_evaluations < 1:
             raise ValueError(
                 f"The objective needs at least one evaluation, got last_evaluations={self.last_evaluations} "
@@ -79,7 +82,7 @@ def evaluation_score(row: Mapping[str, float], metric: str = "mean") -> float:
     :return: the score in [0, 1]
     :raises ValueError: for a task the row has no success rate of
     """
-    rates = {task: row[f"success_{task}"] for task in EVAL_TASKS if f"success_{task}" in row}
+    rates = {key[len(SUCCESS_PREFIX) :]: value for key, value in row.items() if key.startswith(SUCCESS_PREFIX)}
     if not rates:
         raise ValueError(f"The evaluation row has no success column: {sorted(row)}.")
     if metric == "mean":
@@ -92,6 +95,21 @@ def evaluation_score(row: Mapping[str, float], metric: str = "mean") -> float:
             "use one of these, 'mean' or 'min'."
         )
     return float(rates[metric])
+
+
+def check_metric(metric: str, tasks: Sequence[str]) -> None:
+    """
+    Check that a metric can score an env's evaluations.
+
+    :param metric: see :attr:`TuningConfig.metric`
+    :param tasks: the env's evaluation tasks (the keys of :func:`~sb3_ve.callbacks.goal_eval_env_ids`)
+    :raises ValueError: for a metric that is neither ``"mean"``, ``"min"`` nor one of ``tasks``
+    """
+    if metric not in (*METRICS, *tasks):
+        raise ValueError(
+            f"--tune-metric {metric} is neither 'mean', 'min' nor a task of this env, whose tasks are {list(tasks)}: "
+            f"use one of {[*METRICS, *tasks]}."
+        )
 
 
 def objective_value(rows: Sequence[Mapping[str, float]], config: TuningConfig) -> float:
@@ -173,10 +191,9 @@ def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("hyperparameter tuning (-optimize; docs: the tuning guide)")
     group.add_argument(
         "--tune-metric",
-        choices=METRICS,
         default=defaults.metric,
-        help="an evaluation's score: the mean (default) or min of its success rates (random, hardest and "
-        "cross-side tasks where the env has them), or one task's rate",
+        help="an evaluation's score: 'mean' (default) or 'min' of its success rates (the env's tasks: random, hardest, "
+        "cross_side, far), or one task's rate (a task name)",
     )
     group.add_argument(
         "--tune-last-evaluations",

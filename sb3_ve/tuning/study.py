@@ -48,7 +48,8 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
 from rl_zoo3.utils import get_callback_list
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from sb3_ve.tuning.objective import AnyPruner, GoalTrialEvalCallback, TuningConfig
+from sb3_ve.callbacks import goal_eval_env_ids
+from sb3_ve.tuning.objective import AnyPruner, GoalTrialEvalCallback, TuningConfig, check_metric
 from sb3_ve.tuning.samplers import KWARGS_DICTS, merge_hyperparams, register_samplers
 from sb3_ve.utils import extra_install_hint
 from sb3_ve.zoo import GoalEvalConfig, VEExperimentManager
@@ -96,9 +97,9 @@ def open_storage(storage: str, heartbeat_interval: int) -> optuna.storages.BaseS
     retry_class = getattr(optuna.storages, "RetryHeartbeatStaleTrialCallback", RetryFailedTrialCallback)
     names = inspect.signature(RDBStorage.__init__).parameters
     callback_arg = "heartbeat_stale_trial_callback" if "heartbeat_stale_trial_callback" in names else "failed_trial_callback"
-    callback: dict[str, Any] = {callback_arg: retry_class(max_retry=1)}
     with warnings.catch_warnings():  # the heartbeat is "experimental" since optuna 2.9
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        callback: dict[str, Any] = {callback_arg: retry_class(max_retry=1)}
         return RDBStorage(
             storage,
             heartbeat_interval=heartbeat_interval,
@@ -252,8 +253,10 @@ class TuningExperimentManager(VEExperimentManager):
         Create or load the study (storage and name defaults as in the module docstring).
 
         :return: the study, its stale trials failed, its sampler reseeded past the trials it holds
-        :raises ValueError: when the stored study was run with other objective settings
+        :raises ValueError: for a metric the env has no task of, or when the stored study was run with other
+            objective settings
         """
+        check_metric(self.tuning.metric, list(goal_eval_env_ids(self.env_name.gym_id)))
         if self.storage is None:
             self.storage = default_storage(self.log_folder, self.algo)
         if self.study_name is None:
