@@ -38,7 +38,15 @@ from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES
 from sb3_ve.utils import extra_install_hint
 
 with extra_install_hint("sb3_ve.train (python -m sb3_ve.train)"):  # rl_zoo3: the zoo extra
-    from sb3_ve.zoo import GoalEvalConfig, default_hyperparams_file, patched_zoo, swapped_argv, with_defaults
+    from sb3_ve.zoo import (
+        GoalEvalConfig,
+        default_hyperparams_file,
+        patched_zoo,
+        register_zoo,
+        swapped_argv,
+        with_defaults,
+    )
+    from sb3_ve.zoo_checks import HyperparameterError
 
 DEFAULT_ALGO = "vesac"
 DEFAULT_ENV = "sb3_ve/PointMaze-U-v0"
@@ -159,6 +167,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.print_help()
         print()
         zoo_help = io.StringIO()
+        register_zoo()  # RL Zoo builds --algo's choices from its algorithm table: vesac, ris and gcsl among them
         with contextlib.redirect_stdout(zoo_help), swapped_argv(["--help"], parser.prog):
             try:
                 rl_zoo3.train.train()  # prints RL Zoo's help and exits
@@ -183,7 +192,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         if n < 1:
             parser.error(f"--goal-eval-*-episodes must be >= 1, got {n} for {task!r}")
     with patched_zoo(goal_eval), swapped_argv(zoo_arguments(rest, progress_bar=not ours.no_progress_bar), parser.prog):
-        rl_zoo3.train.train()
+        try:
+            rl_zoo3.train.train()
+        except HyperparameterError as error:  # raised before the run folder exists: a usage error, no traceback
+            print(f"{parser.prog}: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

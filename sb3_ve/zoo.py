@@ -48,6 +48,7 @@ from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES, GoalEvalCallback
 from sb3_ve.gcsl import GCSL
 from sb3_ve.vesac import VESAC
 from sb3_ve.vesac.extractors import ImageGoalExtractor, VectorGoalExtractor
+from sb3_ve.zoo_checks import check_hyperparameters, check_replay_buffer_kwargs, removed_on_failure
 
 #: algorithms sb3-ve adds to RL Zoo
 ZOO_ALGOS: dict[str, type[BaseAlgorithm]] = {
@@ -141,10 +142,21 @@ class VEExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
+        check_hyperparameters(self.algo, rl_zoo3.utils.ALGOS[self.algo], hyperparams, self._hyperparameter_source)
         hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
         buffer_class = hyperparams.get("replay_buffer_class")
+        if isinstance(buffer_class, type) and isinstance(hyperparams.get("replay_buffer_kwargs"), dict):
+            origin = self._hyperparameter_source("replay_buffer_kwargs")
+            check_replay_buffer_kwargs(buffer_class, hyperparams["replay_buffer_kwargs"], origin)
         self._uses_ve_buffer = isinstance(buffer_class, type) and issubclass(buffer_class, VirtualExperienceReplayBuffer)
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
+
+    def _hyperparameter_source(self, name: str) -> str:
+        """Where a hyperparameter of the entry came from: ``--hyperparams`` or the file (for the error messages)."""
+        if self.custom_hyperparams is not None and name in self.custom_hyperparams:
+            return "--hyperparams"
+        trial = f" or Optuna trial {self.trial_id}" if self.storage and self.study_name and self.trial_id else ""
+        return f"{self.config}, its entry for {self.env_name.gym_id}{trial}"
 
     def create_callbacks(self) -> None:
         """RL Zoo's callbacks, the goal evaluation, and the curriculum logger for non-VESAC algorithms on the VE buffer."""
@@ -172,14 +184,22 @@ class VEExperimentManager(ExperimentManager):
             )
 
     def setup_experiment(self) -> tuple[BaseAlgorithm, dict[str, Any]] | None:
-        """RL Zoo's set-up, then SB3's logger on the run directory (``progress.csv``, tensorboard)."""
-        results = super().setup_experiment()
-        if results is not None and not self.optimize_hyperparameters:
-            model = results[0]
-            if self.tensorboard_log is not None:
-                warnings.warn(f"sb3_ve.train writes tensorboard logs into the run directory {self.save_path}, not into -tb.")
-            formats = [fmt for fmt in self.log_formats if fmt != "stdout" or self.verbose > 0]
-            model.set_logger(configure(self.save_path, formats))
+        """
+        RL Zoo's set-up, then SB3's logger on the run directory (``progress.csv``, tensorboard).
+
+        The hyperparameter names are checked before anything is created; if the set-up fails, the run
+        folder it created is removed (:func:`~sb3_ve.zoo_checks.removed_on_failure`).
+        """
+        with removed_on_failure(self.save_path, parents=(self.log_folder, self.log_path)):
+            results = super().setup_experiment()
+            if results is not None and not self.optimize_hyperparameters:
+                model = results[0]
+                if self.tensorboard_log is not None:
+                    warnings.warn(
+                        f"sb3_ve.train writes tensorboard logs into the run directory {self.save_path}, not into -tb."
+                    )
+                formats = [fmt for fmt in self.log_formats if fmt != "stdout" or self.verbose > 0]
+                model.set_logger(configure(self.save_path, formats))
         return results
 
 

@@ -45,6 +45,52 @@ HINDSIGHT_STRATEGIES = (GoalSelectionStrategy.FUTURE, GoalSelectionStrategy.FINA
 DEFAULT_VE_BUFFER_KWARGS: dict[str, Any] = dict(virtual_fraction=0.0, actual_fraction=1.0, goal_selection_strategy="future")
 
 
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def check_sizes(
+    learning_rate: float | Schedule,
+    buffer_size: int,
+    learning_starts: int,
+    batch_size: int,
+    train_freq: int | tuple[int, str],
+    gradient_steps: int,
+    stats_window_size: int,
+) -> None:
+    """
+    Refuse sizes with which GCSL would not train, or would fail later inside SB3, with an error naming the fix.
+
+    :param learning_rate: a number > 0, or a schedule (a callable)
+    :param buffer_size: transitions the buffer holds: an integer >= 1
+    :param learning_starts: random-action steps before learning: a number >= 0
+    :param batch_size: rows of a gradient step: an integer >= 1
+    :param train_freq: ``n`` or ``(n, "step" | "episode")``, with an integer ``n >= 1``
+    :param gradient_steps: gradient steps per update: an integer >= 1, or -1 (as many as env steps collected)
+    :param stats_window_size: episodes of the rollout statistics: an integer >= 1
+    """
+    if not callable(learning_rate) and not (isinstance(learning_rate, (int, float)) and learning_rate > 0):
+        raise ValueError(f"learning_rate must be a number > 0 or a schedule, got {learning_rate!r}.")
+    for name, value in (("buffer_size", buffer_size), ("batch_size", batch_size), ("stats_window_size", stats_window_size)):
+        if not (_is_integer(value) and value >= 1):
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
+    if not (isinstance(learning_starts, (int, float, np.number)) and learning_starts >= 0):
+        raise ValueError(f"learning_starts must be >= 0 (random-action steps before learning), got {learning_starts!r}.")
+    if not (_is_integer(gradient_steps) and (gradient_steps >= 1 or gradient_steps == -1)):
+        raise ValueError(
+            f"gradient_steps must be an integer >= 1, or -1 (as many as env steps collected), got {gradient_steps!r} "
+            "(0 would never train)."
+        )
+    frequency = train_freq
+    if isinstance(train_freq, (tuple, list)):
+        units = ("step", "episode")
+        if len(train_freq) != 2 or getattr(train_freq[1], "value", train_freq[1]) not in units:
+            raise ValueError(f'train_freq must be n or (n, "step" | "episode"), got {train_freq!r}.')
+        frequency = train_freq[0]
+    if not (_is_integer(frequency) and frequency >= 1):
+        raise ValueError(f"train_freq must update every n >= 1 steps or episodes (an integer), got {train_freq!r}.")
+
+
 class GCSL(OffPolicyAlgorithm):
     """
     Goal-conditioned supervised learning (GCSL): iterated hindsight behaviour cloning, without a critic.
@@ -173,6 +219,15 @@ class GCSL(OffPolicyAlgorithm):
             raise ValueError(f"exploration must be one of {EXPLORATIONS}, got {exploration!r}.")
         if not 0.0 < action_clip_eps < 1.0:
             raise ValueError(f"action_clip_eps must be in (0, 1), got {action_clip_eps}.")
+        check_sizes(
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            stats_window_size=stats_window_size,
+        )
         self.exploration = exploration
         self.action_clip_eps = float(action_clip_eps)
 
