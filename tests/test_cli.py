@@ -271,6 +271,8 @@ def test_train_help_explains_progress_and_the_changed_defaults():
     process = _run("sb3_ve.train", "--help", timeout=120)
     lines = process.stdout.splitlines()
     assert any("--no-progress-bar" in line for line in lines[:15])  # sb3-ve's options first
+    (algo,) = [line for line in lines if line.startswith("  --algo {")]  # RL Zoo's choices, with sb3-ve's algorithms
+    assert {"vesac", "ris", "gcsl", "sac"} <= set(algo.split()[1].strip("{}").split(","))
     (progress,) = [i for i, line in enumerate(lines) if line.startswith("  -P, --progress")]
     assert lines[progress + 1].strip() == "[sb3_ve.train: on by default, no need to pass it; --no-progress-bar turns it off]"
     for option, note in ZOO_DEFAULT_NOTES.items():

@@ -141,6 +141,42 @@ def test_buffer_choices():
         tiny_gcsl(make_id_env(), exploration="epsilon")
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(batch_size=0), "batch_size must be an integer >= 1, got 0"),
+        (dict(batch_size=32.0), "batch_size must be an integer >= 1, got 32.0"),
+        (dict(buffer_size=0), "buffer_size must be an integer >= 1"),
+        (dict(stats_window_size=0), "stats_window_size must be an integer >= 1"),
+        (dict(learning_starts=-1), "learning_starts must be >= 0"),
+        (dict(gradient_steps=0), "0 would never train"),
+        (dict(gradient_steps=-2), "gradient_steps must be an integer >= 1, or -1"),
+        (dict(train_freq=0), "train_freq must update every n >= 1"),
+        (dict(train_freq=(0, "episode")), "train_freq must update every n >= 1"),
+        (dict(train_freq=(1, "episodes")), r'train_freq must be n or \(n, "step" \| "episode"\)'),
+        (dict(learning_rate=0.0), "learning_rate must be a number > 0 or a schedule"),
+    ],
+)
+def test_sizes_are_validated_at_construction(kwargs, message):
+    """Sizes GCSL cannot train with are refused when it is built, before any env step, with the valid range."""
+    with pytest.raises(ValueError, match=message):
+        tiny_gcsl(make_id_env(), **kwargs)
+
+
+def test_valid_sizes_pass():
+    """The edge values of each range and SB3's other spellings (-1 gradient steps, episode units, schedules) build."""
+    model = tiny_gcsl(
+        make_id_env(),
+        batch_size=1,
+        learning_starts=0,
+        train_freq=(1, "episode"),
+        gradient_steps=-1,
+        learning_rate=lambda _: 1e-3,
+    )
+    assert (model.batch_size, model.learning_starts, model.gradient_steps) == (1, 0, -1)
+    assert model.train_freq.unit.value == "episode"
+
+
 # ---------------------------------------------------------------------------------------------- SB3 plumbing
 def test_learn_logs_and_explores_with_the_policy():
     """learn() takes one gradient step per env step after learning_starts, and logs the GCSL keys."""

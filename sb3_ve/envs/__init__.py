@@ -22,6 +22,10 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
   :class:`GoalMethodsWrapper` (``compute_reward`` on the outermost wrapper).
 """
 
+# before gymnasium-robotics is imported: drops its notice about the Adroit hand envs, which sb3-ve does not use
+from sb3_ve.envs import _notices  # noqa: F401
+
+# isort: split
 # first: it sets MUJOCO_GL=egl on Linux (unless set) before anything imports mujoco, which reads it once
 from sb3_ve.envs.pixel_push import FetchPixelPushEnv
 
