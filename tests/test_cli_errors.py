@@ -14,7 +14,7 @@ pytest.importorskip("rl_zoo3")
 import rl_zoo3.utils
 
 from sb3_ve.train import main as train_main
-from sb3_ve.zoo import HYPERPARAMS_DIR
+from sb3_ve.zoo import HYPERPARAMS_DIR, YAML_NAMES, register_zoo
 from sb3_ve.zoo_checks import (
     HyperparameterError,
     check_hyperparameters,
@@ -112,6 +112,17 @@ def test_sb3_algorithms_are_checked_too(tmp_path, capsys):
     assert code == 2
     assert "unknown hyperparameter 'learning_rat' (from --hyperparams) for --algo sac (stable_baselines3.SAC)" in err
     assert "did you mean 'learning_rate'" in err
+
+
+@pytest.mark.parametrize("algo", ["vesac", "sac", "ris", "gcsl"])
+def test_every_shipped_entry_passes_the_check(algo):
+    """The check accepts every entry of sb3-ve's own hyperparameter files (and their buffer keys)."""
+    register_zoo()
+    entries = yaml.safe_load((HYPERPARAMS_DIR / f"{algo}.yml").read_text())
+    for env_id, entry in entries.items():
+        check_hyperparameters(algo, rl_zoo3.utils.ALGOS[algo], entry, lambda _, origin=env_id: origin)
+        buffer_class = YAML_NAMES[entry.get("replay_buffer_class", "VirtualExperienceReplayBuffer")]
+        check_replay_buffer_kwargs(buffer_class, entry.get("replay_buffer_kwargs", {}), env_id)
 
 
 class _TakesKwargs:
