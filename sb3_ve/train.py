@@ -18,6 +18,11 @@ Defaults that differ from ``rl_zoo3.train`` (each is used only when the option i
   is not needed (``--help`` says so beside it, and beside the other options listed here);
 * ``--eval-freq -1``: RL Zoo's mean-reward ``EvalCallback`` is off; the goal evaluation below replaces it.
 
+Before anything is created, the hyperparameter names are checked against the algorithm's constructor
+and RL Zoo's own keys (:func:`~sb3_ve.zoo_checks.check_hyperparameters`): a wrong name stops the
+command with exit code 2, the nearest valid names and where the name came from. A set-up that fails
+later removes the run folder it created (:func:`~sb3_ve.zoo_checks.removed_on_failure`).
+
 Everything goes into RL Zoo's run directory ``<log-folder>/<algo>/<env>_<id>/``: the model
 (``<env>.zip``), ``<env>/config.yml``, ``args.yml`` and ``command.txt``, the VecNormalize statistics
 (``<env>/vecnormalize.pkl``) if any, ``replay_buffer.pkl`` with ``--save-replay-buffer``, RL Zoo's
