@@ -57,7 +57,7 @@ def constructor_arguments(cls: type) -> tuple[list[str], list[str], bool]:
     :param cls: the class
     :return: the argument names (without ``self``), those without a default, and whether it takes ``**kwargs``
     """
-    parameters = inspect.signature(cls.__init__).parameters.values()
+    parameters = inspect.signature(cls).parameters.values()
     named = [p for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name != "self"]
     required = [p.name for p in named if p.default is inspect.Parameter.empty]
     return [p.name for p in named], required, any(p.kind is p.VAR_KEYWORD for p in parameters)

@@ -81,7 +81,7 @@ def check_sizes(
             f"gradient_steps must be an integer >= 1, or -1 (as many as env steps collected), got {gradient_steps!r} "
             "(0 would never train)."
         )
-    frequency = train_freq
+    frequency: Any = train_freq
     if isinstance(train_freq, (tuple, list)):
         units = ("step", "episode")
         if len(train_freq) != 2 or getattr(train_freq[1], "value", train_freq[1]) not in units:
