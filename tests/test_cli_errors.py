@@ -148,18 +148,19 @@ def test_constructor_with_kwargs_gives_its_own_message(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------------------------- no folder left on failure
 def test_failed_set_up_removes_the_run_folder_it_created(tmp_path, capsys):
-    """A value the constructor refuses (after RL Zoo made the run folder): the folder goes, earlier runs stay."""
+    """An env RL Zoo cannot build (after it made the run folder): the folder goes, earlier runs stay."""
     earlier = tmp_path / "logs" / "vesac" / f"{RUN_NAME}_1"
     earlier.mkdir(parents=True)
     (earlier / "keep.txt").write_text("an earlier run")
-    with pytest.raises(ValueError, match="prior must be one of"):
-        train_main(["-f", str(tmp_path / "logs"), *QUIET, "--hyperparams", "prior:'bad'"])
+    bad_env = ["--env-kwargs", "not_an_env_argument:1"]
+    with pytest.raises(TypeError, match="not_an_env_argument"):
+        train_main(["-f", str(tmp_path / "logs"), *QUIET, *bad_env])
     assert f"removed the run folder {tmp_path / 'logs' / 'vesac' / RUN_NAME}_2" in capsys.readouterr().err
     assert sorted(p.name for p in (tmp_path / "logs" / "vesac").iterdir()) == [f"{RUN_NAME}_1"]
     assert (earlier / "keep.txt").read_text() == "an earlier run"
 
-    with pytest.raises(ValueError, match="prior must be one of"):  # nothing existed: nothing stays
-        train_main(["-f", str(tmp_path / "new"), *QUIET, "--hyperparams", "prior:'bad'"])
+    with pytest.raises(TypeError, match="not_an_env_argument"):  # nothing existed: nothing stays
+        train_main(["-f", str(tmp_path / "new"), *QUIET, *bad_env])
     assert not (tmp_path / "new").exists()
 
 
