@@ -47,7 +47,14 @@ _INTERNAL_ARGUMENTS = ("self", "_init_setup_model")
 
 
 class HyperparameterError(ValueError):
-    """A hyperparameter entry that the algorithm (or RL Zoo) would not accept; the message names the fix."""
+    """
+    A hyperparameter entry that the algorithm (or RL Zoo) would not accept.
+
+    :param message: what is wrong and the fix, one line per problem
+    """
+
+    def __init__(self, message: str):
+        super().__init__(message)
 
 
 def constructor_arguments(cls: type) -> tuple[list[str], list[str], bool]:
