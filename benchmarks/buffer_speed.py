@@ -26,7 +26,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VirtualExperienceReplayBuffer
-from sb3_ve.benchmark.runner import result_file_header
+from sb3_ve.benchmark.provenance import result_file_header
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)

@@ -37,7 +37,7 @@ import torch as th
 
 import sb3_ve  # noqa: F401  (registers the envs)
 from sb3_ve import VESAC
-from sb3_ve.benchmark.runner import result_file_header
+from sb3_ve.benchmark.provenance import result_file_header
 from sb3_ve.callbacks import midpoint_subgoal_error
 
 

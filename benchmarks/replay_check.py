@@ -81,14 +81,15 @@ def committed_evaluations(case: Case) -> dict[str, list[float]]:
 
 def replay(case: Case, folder: Path) -> dict[str, list[float]]:
     """Retrain ``case`` from its suite's current definition for ``case.steps`` steps; its evaluation columns."""
-    from sb3_ve.benchmark import runner
+    from sb3_ve.benchmark.execution import execute_run
+    from sb3_ve.benchmark.matrix import build_matrix
     from sb3_ve.benchmark.suites import get_suite
     from sb3_ve.callbacks import read_evaluations
 
-    (spec,) = runner.build_matrix(
+    (spec,) = build_matrix(
         get_suite(case.suite), methods=[case.method], envs=[MAZE_IDS[case.maze]], seeds=[case.seed], timesteps=case.steps
     )
-    result = runner.execute_run(spec, folder)
+    result = execute_run(spec, folder)
     return {key: list(values) for key, values in read_evaluations(folder / result["run_dir"]).items()}
 
 
@@ -122,7 +123,7 @@ def check(case: Case, work: Path) -> list[str]:
     """Replay one case and compare it (the problems, empty when it matches)."""
     try:
         replayed = replay(case, work / case.name.replace("/", "-"))
-    except Exception as error:  # noqa: BLE001  (reported as the case's failure)
+    except Exception as error:
         return [f"{case.name}: the replay failed: {error}"]
     return compare(case, replayed, committed_evaluations(case))
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import warnings
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -31,7 +32,8 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_ve.callbacks import EVALUATIONS_FILE, read_evaluations
+from sb3_ve.benchmark.metrics import seed_curves
+from sb3_ve.callbacks import EARLY_STOP_FILE, EVALUATIONS_FILE, read_evaluations
 from sb3_ve.envs.maze_grid import MazeGrid
 from sb3_ve.envs.mazes import MazeOracle
 from sb3_ve.utils import extra_install_hint
@@ -96,16 +98,15 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
     return sorted(runs)
 
 
-def _seed_curves(runs: Sequence[Path], metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """Curves of several seeds on their common evaluation steps: timesteps (T,), values (n_seeds, T)."""
-    curves = [read_evaluations(run) for run in runs]
-    missing = [str(run) for run, curve in zip(runs, curves, strict=True) if metric not in curve]
-    if missing:
-        raise ValueError(f"Metric {metric!r} is not in the evaluations of {missing}.")
-    common = sorted(set.intersection(*(set(curve["timesteps"].tolist()) for curve in curves)))
-    steps = np.array(common)
-    values = np.stack([curve[metric][np.searchsorted(curve["timesteps"], steps)] for curve in curves])
-    return steps, values
+def read_runs(runs: Sequence[Path]) -> list[dict[str, Any]]:
+    """
+    The evaluations of run directories, as :func:`~sb3_ve.benchmark.metrics.seed_curves` takes them.
+
+    :param runs: run directories (each holds ``evaluations.csv``)
+    :return: per run ``{"evaluations": column -> values, "stopped_early": whether its stop rule ended it early}``
+        (the run directory holds ``early_stop.json``)
+    """
+    return [{"evaluations": read_evaluations(run), "stopped_early": (run / EARLY_STOP_FILE).is_file()} for run in runs]
 
 
 #: curves with at most this many evaluations get a marker at each (see :func:`plot_learning_curves`)
@@ -123,8 +124,11 @@ def plot_learning_curves(
     Learning curves (paper Fig. 4): one panel per env, one line per method (mean over seeds) with a
     shaded band of +- one standard deviation over seeds.
 
-    Seeds are aligned on the evaluation steps they all have. A curve of a single evaluation is a
-    point (its marker), with its +- one standard deviation as a vertical bar.
+    Seeds are aligned as in the benchmark's plots and tables (:func:`~sb3_ve.benchmark.metrics.seed_curves`):
+    on every step any seed was evaluated at, each seed with its latest evaluation, a run stopped early
+    with its final one to the end; the mean and the band are over the seeds with a value at a step. A
+    curve of a single evaluation is a point (its marker), with its +- one standard deviation as a
+    vertical bar. Panels of envs whose runs lack the metric say so.
 
     :param paths: run directories or folders containing them (see :func:`find_runs`)
     :param metric: column of ``evaluations.csv`` to plot (e.g. ``success_random``, ``success_hardest``,
@@ -134,11 +138,20 @@ def plot_learning_curves(
     :param markers: a marker at each evaluation; None: for curves of at most
         :data:`MAX_MARKED_EVALUATIONS` evaluations (always for a single one, which a line alone cannot show)
     :return: the figure
+    :raises ValueError: for a metric that no run has (the error lists the runs' metrics)
     """
     groups: dict[str, dict[str, list[Path]]] = defaultdict(lambda: defaultdict(list))
-    for run in find_runs(paths):
+    found = find_runs(paths)
+    evaluations = dict(zip(found, read_runs(found), strict=True))
+    for run in found:
         info = run_info(run)
         groups[str(info["env"])][str(info["method"])].append(run)
+    columns = sorted({column for run in evaluations.values() for column in run["evaluations"]} - {"timesteps"})
+    if metric not in columns:
+        raise ValueError(
+            f"No run under {[str(p) for p in paths]} has the metric {metric!r} ({len(found)} runs): pass --metric "
+            f"one of their evaluations.csv columns: {', '.join(columns)}."
+        )
     envs = sorted(groups)
     # one colour per method in every panel
     colors = {method: f"C{i % 10}" for i, method in enumerate(sorted({m for by_method in groups.values() for m in by_method}))}
@@ -148,11 +161,12 @@ def plot_learning_curves(
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     for ax, env in zip(axes.flat, envs, strict=False):
         for method in sorted(groups[env]):
-            try:
-                steps, values = _seed_curves(groups[env][method], metric)
-            except ValueError:
-                continue  # metric not measured for this env (e.g. no hardest task)
-            mean, std = values.mean(axis=0), values.std(axis=0)
+            steps, values = seed_curves([evaluations[run] for run in groups[env][method]], metric)
+            if steps.size == 0:
+                continue  # metric not measured for this env (e.g. no cross-side tasks)
+            with warnings.catch_warnings():  # a step where no seed has a value: "mean of empty slice"
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean, std = np.nanmean(values, axis=0), np.nanstd(values, axis=0)
             label = f"{method} ({len(values)} seed{'s' if len(values) > 1 else ''})"
             marked = len(steps) <= MAX_MARKED_EVALUATIONS if markers is None else markers or len(steps) == 1
             ax.plot(steps, mean, color=colors[method], label=label, marker="o" if marked else None, markersize=5)
@@ -237,16 +251,31 @@ def plot_task_density(
     :param out: PNG path to write (None: do not save)
     :param resolution: grid points per axis
     :return: the figure
+    :raises FileNotFoundError: for a missing buffer file (training saves one with ``--save-replay-buffer``)
+    :raises ValueError: for a buffer filled on another env than ``env_id`` (both are named)
     """
     from sb3_ve.buffers import VirtualExperienceReplayBuffer, read_replay_buffer
 
-    buffer = read_replay_buffer(buffer_path)
+    path = Path(buffer_path)
+    if not path.is_file() and not path.with_name(path.name + ".pkl").is_file():
+        raise FileNotFoundError(
+            f"No replay buffer at {path}: the run did not save one. Train with --save-replay-buffer "
+            "(python -m sb3_ve.train ... --save-replay-buffer writes replay_buffer.pkl next to the model), or pass "
+            "the replay_buffer.pkl of a run that saved it."
+        )
+    buffer = read_replay_buffer(path if path.is_file() else path.with_name(path.name + ".pkl"))
     if not isinstance(buffer, VirtualExperienceReplayBuffer):
         raise TypeError(
             f"{buffer_path} holds a {type(buffer).__name__}, not a VirtualExperienceReplayBuffer (no task density)."
         )
     if buffer.density is None:
         raise TypeError(f"{buffer_path}'s buffer has no task density: its goals have no task features.")
+    filled_on = getattr(buffer, "env_id", None)
+    if filled_on is not None and filled_on != env_id:
+        raise ValueError(
+            f"{buffer_path} was filled on {filled_on}, not on {env_id}: its task density belongs to the maze it was "
+            f"filled on. Pass --env {filled_on} (or the buffer of a run on {env_id})."
+        )
     grid, oracle, env = maze_of(env_id)
     env.close()
     if buffer.observation_space["desired_goal"].shape != (oracle.goal_dim,):  # type: ignore[index]
@@ -389,14 +418,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     """
     import sb3_ve  # noqa: F401  (registers the env ids)
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     th.set_num_threads(1)
-    if args.command == "curves":
-        plot_learning_curves(args.runs, metric=args.metric, out=args.out, title=args.title)
-    elif args.command == "density":
-        plot_task_density(args.buffer, args.env, state_xy=args.state, out=args.out, resolution=args.resolution)
-    else:
-        plot_subgoals(args.model, args.env, n_tasks=args.n_tasks, seed=args.seed, out=args.out)
+    try:
+        if args.command == "curves":
+            plot_learning_curves(args.runs, metric=args.metric, out=args.out, title=args.title)
+        elif args.command == "density":
+            plot_task_density(args.buffer, args.env, state_xy=args.state, out=args.out, resolution=args.resolution)
+        else:
+            plot_subgoals(args.model, args.env, n_tasks=args.n_tasks, seed=args.seed, out=args.out)
+    except (ValueError, TypeError, FileNotFoundError) as error:  # bad input: the message names the fix, no PNG
+        parser.exit(1, f"{parser.prog} {args.command}: error: {error}\n")
     print(f"Wrote {args.out}")
 
 

@@ -2,8 +2,10 @@
 Run-time checks of the set-up: torch threads, and the install hint of a missing extra.
 
 :func:`extra_install_hint` turns the ``ModuleNotFoundError`` of a module that one of sb3-ve's extras
-installs (``yaml`` of the ``zoo`` extra for ``python -m sb3_ve.plot``, ...) into one that names the
-module, the tool that needs it and the ``pip install 'sb3-ve[<extra>]'`` command.
+installs (``yaml`` of the ``zoo`` extra for ``python -m sb3_ve.plot``, ``ray`` of the ``ray`` extra for
+``--backend ray``, ...) into one that names the module, the tool that needs it and the
+``pip install "sb3-ve[<extra>]"`` command; :func:`check_extra_modules` raises the same error before anything
+is imported. They are sb3-ve's only install hints.
 
 :func:`warn_if_slow_torch_threads` (called by :class:`~sb3_ve.VESAC` when it builds its networks) warns
 once per process when torch trains on the CPU with several intra-op threads on a machine with few
@@ -26,9 +28,10 @@ process may use at most :data:`FEW_CORES` cores, or fewer cores than torch has t
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 
 import torch as th
@@ -122,6 +125,7 @@ EXTRA_MODULES: dict[str, dict[str, str]] = {
         "huggingface_sb3": "huggingface_sb3",
         "huggingface_hub": "huggingface_hub",
     },
+    "ray": {"ray": "ray"},
 }
 
 
@@ -140,7 +144,7 @@ def _missing_module(error: BaseException | None) -> str | None:
 def extra_install_hint(tool: str, extra: str = "zoo") -> Iterator[None]:
     """
     Within the block, an import that fails for want of a module of an extra raises a ``ModuleNotFoundError``
-    that names the module, ``tool`` and the fix ``pip install 'sb3-ve[<extra>]'``.
+    that names the module, ``tool`` and the fix ``pip install "sb3-ve[<extra>]"``.
 
     Other import errors (a module that no extra installs) pass unchanged.
 
@@ -158,7 +162,27 @@ def extra_install_hint(tool: str, extra: str = "zoo") -> Iterator[None]:
             raise
         raise ModuleNotFoundError(
             f"{tool} needs the Python module {top!r} (package {EXTRA_MODULES[extra][top]}), which sb3-ve's "
-            f"{extra!r} extra installs: pip install 'sb3-ve[{extra}]' (in a checkout of the repository: "
-            f"pip install -e '.[{extra}]').",
+            f'{extra!r} extra installs: pip install "sb3-ve[{extra}]" (in a checkout of the repository: '
+            f'pip install -e ".[{extra}]").',
             name=missing,
         ) from error
+
+
+def check_extra_modules(tool: str, modules: Sequence[str], extra: str = "zoo") -> None:
+    """
+    Fail early, with :func:`extra_install_hint`'s message, when one of ``modules`` cannot be imported; the modules
+    are looked up, not imported (a quick check before a command line parses its arguments).
+
+    :param tool: what needs the modules, e.g. ``"python -m sb3_ve.benchmark"``
+    :param modules: top-level modules of ``extra`` (keys of :data:`EXTRA_MODULES`)
+    :param extra: the extra of setup.cfg that installs them
+    :raises ModuleNotFoundError: naming the first missing module, ``tool`` and ``pip install "sb3-ve[<extra>]"``
+    """
+    with extra_install_hint(tool, extra):
+        for module in modules:
+            try:
+                found = importlib.util.find_spec(module) is not None
+            except (ImportError, ValueError):  # ValueError: a module set to None in sys.modules
+                found = False
+            if not found:
+                raise ModuleNotFoundError(f"No module named {module!r}", name=module)

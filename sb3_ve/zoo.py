@@ -30,13 +30,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-try:
+from sb3_ve.utils import extra_install_hint
+
+with extra_install_hint("sb3_ve.zoo (sb3-ve's RL Zoo tools)"):  # rl_zoo3: the zoo extra
     import rl_zoo3.exp_manager
     import rl_zoo3.train
     import rl_zoo3.utils
     from rl_zoo3.exp_manager import ExperimentManager
-except ImportError as error:  # pragma: no cover - depends on the installed extras
-    raise ImportError("sb3_ve's RL Zoo tools need rl_zoo3: pip install 'sb3-ve[zoo]'.") from error
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback

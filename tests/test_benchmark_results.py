@@ -258,7 +258,7 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
 @needs_git
 def test_runs_being_added_do_not_mark_the_code_dirty(tmp_path):
     """A suite's new runs and its updated meta.json under benchmarks/results/ leave 'dirty' False; code changes set it."""
-    from sb3_ve.benchmark.runner import git_info
+    from sb3_ve.benchmark.provenance import git_info
 
     repo = tmp_path / "repo"
     (repo / "benchmarks" / "results" / "pointmaze" / "runs").mkdir(parents=True)
@@ -286,7 +286,7 @@ def test_result_file_header_names_command_commit_and_versions(monkeypatch):
 
     import torch as th
 
-    from sb3_ve.benchmark.runner import git_info, result_file_header
+    from sb3_ve.benchmark.provenance import git_info, result_file_header
 
     monkeypatch.setattr(sys, "orig_argv", ["python", "benchmarks/update_speed.py", "--out", "x y.json"], raising=False)
     header = result_file_header(steps=20, timing="fastest round")
@@ -303,7 +303,8 @@ def test_a_setting_named_since_a_run_was_made_matches_the_value_it_had(tmp_path)
     """
     import dataclasses
 
-    from sb3_ve.benchmark.runner import SETTINGS_ADDED_LATER, build_matrix, check_finished_run
+    from sb3_ve.benchmark.matrix import build_matrix
+    from sb3_ve.benchmark.store import SETTINGS_ADDED_LATER, check_finished_run
 
     suite = get_suite("pointmaze")
     spec = next(s for s in build_matrix(suite, methods=["ris"], envs=["sb3_ve/PointMaze-U-v0"]) if s.seed == 0)

@@ -396,7 +396,7 @@ def test_default_folder_is_ignored_by_git():
 
 def test_invocations_side_by_side_keep_each_others_entries():
     """Two invocations filling one suite folder at once: the one finishing last keeps the other's entry."""
-    from sb3_ve.benchmark.runner import merge_invocations
+    from sb3_ve.benchmark.provenance import merge_invocations
 
     earlier = {"command": "resume", "started": "2026-12-17T04:00:00+0000", "finished": "2026-12-17T04:30:00+0000"}
     ours_at_start = {"command": "ours --seeds 3", "started": "2026-12-17T05:10:00+0000"}

@@ -21,32 +21,21 @@ Experiments (any ``--timesteps``, ``--seeds``, ``--out``) never write into ``ben
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-#: modules of the ``zoo`` extra the runner needs (module -> package)
-REQUIRED_MODULES = {"yaml": "pyyaml", "rl_zoo3": "rl_zoo3", "matplotlib": "matplotlib"}
+from sb3_ve.utils import check_extra_modules
 
-
-def missing_modules() -> list[str]:
-    """The modules of :data:`REQUIRED_MODULES` that cannot be imported."""
-    missing = []
-    for module in REQUIRED_MODULES:
-        try:
-            found = importlib.util.find_spec(module) is not None
-        except (ImportError, ValueError):  # ValueError: a module set to None in sys.modules
-            found = False
-        if not found:
-            missing.append(module)
-    return missing
+#: modules of the ``zoo`` extra the benchmark needs
+REQUIRED_MODULES = ("yaml", "rl_zoo3", "matplotlib")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """Command-line parser of ``python -m sb3_ve.benchmark``."""
+    from sb3_ve.benchmark.execution import BACKENDS
     from sb3_ve.benchmark.report import RESULTS_BEGIN, RESULTS_END
-    from sb3_ve.benchmark.runner import BACKENDS, DEFAULT_OUT, RESULTS_DIR
+    from sb3_ve.benchmark.store import DEFAULT_OUT, RESULTS_DIR
     from sb3_ve.benchmark.suites import METHODS, SUITES
 
     parser = argparse.ArgumentParser(
@@ -123,16 +112,15 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     :param argv: command line without the program name (default: ``sys.argv[1:]``)
     """
-    missing = missing_modules()
-    if missing:
-        packages = ", ".join(f"{module!r} (package {REQUIRED_MODULES[module]})" for module in missing)
-        sys.stderr.write(
-            f"python -m sb3_ve.benchmark: error: missing module(s) {packages} of the zoo extra. "
-            "Install it with: pip install 'sb3-ve[zoo]'\n"
-        )
-        raise SystemExit(1)
+    try:
+        check_extra_modules("python -m sb3_ve.benchmark", REQUIRED_MODULES)
+    except ModuleNotFoundError as error:
+        sys.stderr.write(f"python -m sb3_ve.benchmark: error: {error}\n")
+        raise SystemExit(1) from None
+    from sb3_ve.benchmark.execution import rebuild_suite, run_suite
     from sb3_ve.benchmark.report import find_aggregates, format_status, format_table, load_aggregate, update_marked_section
-    from sb3_ve.benchmark.runner import DEFAULT_OUT, rebuild_suite, run_suite, suite_status
+    from sb3_ve.benchmark.status import suite_status
+    from sb3_ve.benchmark.store import DEFAULT_OUT, RESULTS_DIR, find_results_dir
     from sb3_ve.benchmark.suites import METHODS, SUITES, describe_suite
 
     parser = build_parser()
@@ -144,10 +132,21 @@ def main(argv: Sequence[str] | None = None) -> None:
             print(f"method {method.name} ({method.algo}): {method.description}")
         return
     if args.table is not None:
-        root = Path(args.out if args.out is not None else args.results_dir)
-        files = [Path(p) for p in args.table] or find_aggregates(root, archived=not args.no_archive)
+        files = [Path(p) for p in args.table]
         if not files:
-            parser.error(f"no aggregate.json under {root}")
+            try:
+                root = Path(args.out) if args.out is not None else find_results_dir(args.results_dir)
+            except FileNotFoundError as error:
+                parser.exit(1, f"{parser.prog}: error: {error}\n")
+            files = find_aggregates(root, archived=not args.no_archive)
+            if not files:
+                where = "--out" if args.out is not None else "--results-dir"
+                parser.exit(
+                    1,
+                    f"{parser.prog}: error: no aggregate.json under {root.resolve()} (<suite>/aggregate.json"
+                    f"{'' if args.no_archive else ', archive/<suite>-v<version>/aggregate.json'}): point {where} at a "
+                    "folder of suite folders, or pass the aggregate.json files.\n",
+                )
         try:
             text = format_table([load_aggregate(path) for path in files], ratios=args.ratio)
         except ValueError as error:
@@ -163,7 +162,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.error("--save-results writes into --results-dir; --out is for experiments: pass one of them")
     try:
         if args.status is not None:
-            status = suite_status(args.status, out=out, save_results=args.save_results, results_dir=args.results_dir)
+            results_dir = args.results_dir
+            if args.save_results and args.results_dir == RESULTS_DIR and not Path(RESULTS_DIR).is_dir():
+                results_dir = find_results_dir(args.results_dir)  # the checkout's, from another working directory
+            status = suite_status(args.status, out=out, save_results=args.save_results, results_dir=results_dir)
             print(format_status(status, jobs=args.jobs or 1))
             return
         if args.rebuild is not None:

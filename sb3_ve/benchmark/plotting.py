@@ -1,7 +1,8 @@
 """
-Figures of a suite's runs: learning curves (mean over seeds, +- one standard deviation) with the time
-to solve next to them (:func:`plot_suite`), and the planner's subgoal error beside success
-(:func:`plot_subgoal_error`). ``python -m sb3_ve.benchmark`` writes them to ``<suite>/plots/``.
+Figures of a suite's runs: learning curves (mean over seeds, +- one standard deviation, seeds aligned by
+:func:`~sb3_ve.benchmark.metrics.seed_curves`) with the time to solve next to them (:func:`plot_suite`),
+and the planner's subgoal error beside success (:func:`plot_subgoal_error`). ``python -m sb3_ve.benchmark``
+writes them to ``<suite>/plots/``.
 """
 
 from __future__ import annotations
@@ -13,37 +14,13 @@ from typing import Any
 
 import numpy as np
 
+from sb3_ve.benchmark.metrics import seed_curves
 from sb3_ve.benchmark.report import format_amount, short_env, task_label
 from sb3_ve.benchmark.suites import Suite
 
 #: columns of ``evaluations.csv`` with the planner's subgoal error to the oracle midpoints (VESAC on mazes):
 #: pi^h's planned subgoals, and the straight-line midpoint (s + g) / 2 on the same states
 SUBGOAL_ERROR, MIDPOINT_ERROR = "subgoal_mse", "subgoal_mse_midpoint"
-
-
-def seed_curves(runs: Sequence[Mapping[str, Any]], metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """
-    The seeds' curves of a metric on the union of their evaluation steps.
-
-    Each seed's value at a step is its last evaluation at or before it; after a seed's last
-    evaluation the value is kept when it stopped early (its last evaluation is final) and NaN otherwise.
-
-    :param runs: results with ``"evaluations"`` (column -> values) and ``"stopped_early"``
-    :param metric: the column
-    :return: steps (T,), values (n_seeds, T)
-    """
-    curves = [run["evaluations"] for run in runs if metric in run.get("evaluations", {})]
-    stopped = [bool(run.get("stopped_early")) for run in runs if metric in run.get("evaluations", {})]
-    if not curves:
-        return np.zeros(0), np.zeros((0, 0))
-    steps = np.array(sorted({float(t) for curve in curves for t in curve["timesteps"]}))
-    values = np.full((len(curves), len(steps)), np.nan)
-    for row, (curve, stop) in enumerate(zip(curves, stopped, strict=True)):
-        own = np.asarray(curve["timesteps"], dtype=float)
-        index = np.searchsorted(own, steps, side="right") - 1
-        inside = (index >= 0) & ((steps <= own[-1]) | stop)
-        values[row, inside] = np.asarray(curve[metric], dtype=float)[index[inside]]
-    return steps, values
 
 
 def _steps_axis(ax: Any) -> None:
@@ -146,14 +123,14 @@ def _env_grid(
 
 def plot_subgoal_error(suite: Suite, results: Sequence[Mapping[str, Any]], out: str | Path | None = None) -> Any | None:
     """
-    The planner's subgoal error beside success (issue 11): a row per env with the squared xy error of
+    The planner's subgoal error beside success: a row per env with the squared xy error of
     pi^h's planned subgoals to the oracle's (``subgoal_mse``) of every method that logs it, the error of
     the straight-line midpoint (s + g) / 2 on the same evaluation states (``subgoal_mse_midpoint``,
     dashed), and next to it the same methods' success curves (``success_hardest``, else the suite's first
     success metric). Means over seeds with a band of +- one standard deviation.
 
     :param suite: the suite
-    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
+    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.store.read_results`)
     :param out: folder of the PNG (``subgoal_mse.png``); None: do not save
     :return: the matplotlib figure, or None when no run logs ``subgoal_mse``
     """
@@ -195,7 +172,7 @@ def plot_suite(
     the planner's subgoal error, :func:`plot_subgoal_error`'s figure last.
 
     :param suite: the suite
-    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.runner.read_results`)
+    :param results: the runs, with ``"evaluations"`` (:func:`~sb3_ve.benchmark.store.read_results`)
     :param summary: their aggregate (:func:`~sb3_ve.benchmark.aggregation.aggregate`)
     :param out: folder of the PNGs (``<metric>.png``, ``subgoal_mse.png``); None: do not save
     :return: the matplotlib figures

@@ -105,7 +105,7 @@ def format_time_cell(stat: Mapping[str, Any] | None, unit: str) -> str:
     """
     A median time to solve with its interval and the seeds that reached it: ``25k [20k, 30k] (5/5)``.
 
-    :param stat: a :func:`~sb3_ve.benchmark.aggregation.censored_median` result, or None
+    :param stat: a :func:`~sb3_ve.benchmark.metrics.censored_median` result, or None
     :param unit: ``steps`` or ``train_time_s``
     """
     if stat is None:
@@ -124,7 +124,7 @@ def format_ratio(ratio: Mapping[str, Any] | None, digits: int = 2) -> str:
     not reached (the ratio is then a bound); ``n/a`` where neither is; an unbounded end is ``inf``; no
     interval, ``(1 seed each)``, where both sides have one seed.
 
-    :param ratio: a :func:`~sb3_ve.benchmark.aggregation.ratio_of_medians` result, or None
+    :param ratio: a :func:`~sb3_ve.benchmark.metrics.ratio_of_medians` result, or None
     :param digits: decimals
     """
     if ratio is None:
@@ -296,7 +296,7 @@ def at_steps_note(summary: Mapping[str, Any]) -> str:
 
 def at_steps_rows(summary: Mapping[str, Any], digits: int = 2) -> tuple[list[str], list[list[str]]]:
     """
-    The "at steps" table of an aggregate (issue 11's ablation: success at 10k and 20k, the planner's subgoal
+    The "at steps" table of an aggregate (e.g. an ablation's success at 10k and 20k, the planner's subgoal
     error, the cost of a step): a row per env and method, a column per success metric and step, per step for
     the subgoal error, and the training ms per env step at the last step.
 
@@ -394,10 +394,10 @@ def format_table(
 
 def format_status(status: Mapping[str, Any], jobs: int = 1) -> str:
     """
-    A suite folder's share of its matrix (:func:`~sb3_ve.benchmark.runner.suite_status`) as text: a
+    A suite folder's share of its matrix (:func:`~sb3_ve.benchmark.status.suite_status`) as text: a
     summary line with the estimated cost of the runs still to do, and a Markdown table per cell.
 
-    :param status: the output of :func:`~sb3_ve.benchmark.runner.suite_status`
+    :param status: the output of :func:`~sb3_ve.benchmark.status.suite_status`
     :param jobs: runs side by side, for the wall-clock estimate
     :return: Markdown text
     """

@@ -4,20 +4,14 @@ Methods, suites and their budgets: what a benchmark runs.
 A :class:`Suite` is a matrix env x method x seed with a training budget per env, an evaluation
 schedule, the metrics it reports and, optionally, an early-stop rule per env (:class:`StopRule`).
 Methods (:class:`Method`) are an RL Zoo algorithm with its shipped hyperparameter file entry plus overrides.
+``python -m sb3_ve.benchmark --list`` prints every suite and method (:func:`describe_suite`).
 
 Suite versions: a suite's :attr:`Suite.version` changes whenever its definition changes in a way that
 makes old results incomparable (budgets, methods, seeds, evaluation). Results record the version
 they were made with; the runner refuses to mix versions in one folder, and superseded committed
-results live under ``benchmarks/results/archive/<suite>-v<version>/`` (see :mod:`sb3_ve.benchmark`).
-
-* version 1 (archived): ``pointmaze`` U 10k and S, W, Pi 15k steps x 3 seeds; ``stitch-u`` 15k x 3
-  seeds; ``antmaze-u`` 100k x 1 seed; committed without their runs (aggregates only);
-* version 2 (archived for ``pointmaze`` and ``stitch-u``; ``antmaze-u``'s current): the budgets of issue 13 (below),
-  every finished run's small files committed so that aggregates, time to solve and plots are regenerable from them;
-  ``antmaze-u`` keeps v1's budgets;
-* version 3 (``pointmaze``, ``stitch-u``): v2's budgets with the point mazes' ``tau=0.02`` of the shipped
-  hyperparameter files (v2 ran the paper's 5e-3; ``planner-u`` and ``planner-s`` measured the change), and on U
-  issue 13's matrix without v2's extra cells (``ve_subgoal_freq2``, now ``ve`` itself, and the n-step pair).
+results live under ``benchmarks/results/archive/<suite>-v<version>/``, whose runs keep their complete
+settings in their ``result.json`` (methods that no current suite runs are not in :data:`METHODS`). The
+versions of each suite are listed in the guide's "Benchmarks" page.
 """
 
 from __future__ import annotations
@@ -27,6 +21,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from sb3_ve.utils import extra_install_hint
 
 #: folder of the shipped hyperparameter files
 HYPERPARAMS_DIR = Path(__file__).resolve().parents[1] / "hyperparams"
@@ -76,30 +72,6 @@ METHODS: dict[str, Method] = {
             "VESAC imitating the maze's oracle subgoals (paper Fig. 7): the upper bound of the planner",
         ),
         Method("ris", "ris", {}, "RIS (Chane-Sane et al., 2021) as a VESAC preset (ris.yml)"),
-        Method(
-            "ve_subgoal_freq2",
-            "vesac",
-            {"subgoal_train_freq": 2},
-            "VESAC training pi^h on every second gradient step (subgoal_train_freq=2, VESAC's default since it was "
-            "measured here; the committed ve runs train it every step)",
-        ),
-        # n-step returns (issue 11's critic-side remedy): the critic's distances, which the planner's cost reads,
-        # propagate n steps per target-network hop instead of one
-        Method(
-            "ve_n_step5",
-            "vesac",
-            {"replay_buffer_kwargs": {"n_steps": 5}},
-            "VESAC with 5-step returns (replay_buffer_kwargs n_steps=5)",
-        ),
-        Method(
-            "sac_her_n_step5",
-            "sac",
-            {
-                "replay_buffer_class": "VirtualExperienceReplayBuffer",
-                "replay_buffer_kwargs": {"virtual_fraction": 0.0, "n_steps": 5, "gamma": 0.99},
-            },
-            "SAC + HER with 5-step returns (the VE buffer without virtual goals, which samples HerReplayBuffer's rows)",
-        ),
         # the planner's switches, each set back from VESAC's default (the planner suites)
         Method(
             "ve_random_candidates",
@@ -121,7 +93,7 @@ METHODS: dict[str, Method] = {
             "ve_trajectory_only",
             "vesac",
             {"n_subgoal_candidates": 0},
-            "VESAC with the trajectory candidates alone, no random buffer states (issue 12's cheaper step)",
+            "VESAC with the trajectory candidates alone, no random buffer states (a cheaper step)",
         ),
         Method(
             "ve_hindsight",
@@ -141,8 +113,7 @@ METHODS: dict[str, Method] = {
             {"env_kwargs": {"action_repeat": 4, "max_episode_steps": 75}},
             "SB3 SAC + HerReplayBuffer on the same 4-step env (ve_action_repeat4's baseline: the horizon helps every critic)",
         ),
-        # the critic's propagation rate (issue 11): a 1-step target moves |V| about one step per 1/tau updates, so
-        # at tau=5e-3 10k updates reach ~50 steps of the ~140-step hardest U task; tau=0.02 reaches ~200
+        # the critic's propagation rate: a 1-step target moves |V| about one step per 1/tau updates
         Method(
             "ve_tau02",
             "vesac",
@@ -238,8 +209,8 @@ class Suite:
     :param solve_thresholds: success rates whose first crossing is the time to solve
     :param ratios: (method, baseline) pairs whose time-to-solve ratio the aggregate reports
     :param report_steps: env steps whose evaluations the aggregate and the tables also report over seeds (success,
-        the planner's subgoal error beside its midpoint baseline, training ms per env step), e.g. issue 11's
-        ablation at 10k and 20k; empty: none. Reporting only: runs do not depend on it
+        the planner's subgoal error beside its midpoint baseline, training ms per env step), e.g. 10k and 20k for
+        an ablation of early learning; empty: none. Reporting only: runs do not depend on it
     """
 
     name: str
@@ -328,7 +299,7 @@ _PLANNER_METHODS = (
     "sac_her_tau02",
 )
 #: time-to-solve ratios the suites report: VE against each baseline, and against its oracle-subgoal upper bound
-#: (how far the planner is from the oracle's subgoals, issue 11)
+#: (how far the planner is from the oracle's subgoals)
 _RATIOS = (("ve", "sac_her"), ("ve", "ris"), ("ve", "gcsl"), ("ve", "ve_oracle"))
 
 #: Overrides of the benchmark suites (but ``smoke``): batch 128 and [128, 128] networks, to fit CPU budgets.
@@ -341,7 +312,7 @@ CPU_SCALE: dict[str, dict[str, Any]] = {
 #: The CPU scale at the paper's tau=5e-3, which the planner suites keep (their committed cells ran with it, before the
 #: point mazes' hyperparameter files took tau=0.02), so that each tau cell is a switch against the paper's rate.
 PAPER_TAU_CPU_SCALE: dict[str, dict[str, Any]] = {**CPU_SCALE, "all": {**CPU_SCALE["all"], "tau": 0.005}}
-#: the early stop of the long ``pointmaze`` budgets (issue 13): hardest-task success >= 0.8 in 2 evaluations
+#: the early stop of the long ``pointmaze`` budgets: hardest-task success >= 0.8 in 2 evaluations
 HARDEST_SOLVED = StopRule("success_hardest", 0.8, 2)
 
 #: the suites, by name (``--suite``; ``python -m sb3_ve.benchmark --list`` prints them)
@@ -387,7 +358,7 @@ SUITES: dict[str, Suite] = {
         ),
         Suite(
             "planner-u",
-            "the subgoal planner's switches on the point-mass U maze (issue 11): one switch set back per method",
+            "the subgoal planner's switches on the point-mass U maze: one switch set back per method",
             (_U,),
             _PLANNER_METHODS,
             (0, 1, 2),
@@ -407,7 +378,7 @@ SUITES: dict[str, Suite] = {
         ),
         Suite(
             "planner-s",
-            "today's planner against sb3-ve 0.1's on the point-mass S maze, and tau=0.02 there (issue 11)",
+            "today's planner against sb3-ve 0.1's on the point-mass S maze, and tau=0.02 there",
             ("sb3_ve/PointMaze-S-v0",),
             ("ve", "ve_v01", "ve_tau02", "sac_her_tau02"),
             (0, 1, 2),
@@ -501,25 +472,6 @@ def merge(base: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, An
     return merged
 
 
-def require(module: str) -> Any:
-    """
-    Import a module of the ``zoo`` extra, or fail with the install hint.
-
-    :param module: ``yaml``, ``matplotlib`` or ``rl_zoo3``
-    :return: the module
-    :raises ImportError: naming the missing module and ``pip install 'sb3-ve[zoo]'``
-    """
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError as error:
-        package = {"yaml": "pyyaml"}.get(module, module)
-        raise ImportError(
-            f"sb3_ve.benchmark needs the module {module!r} (package {package}) of the zoo extra: pip install 'sb3-ve[zoo]'."
-        ) from error
-
-
 def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
     """
     The entry of an env in a shipped hyperparameter file.
@@ -528,7 +480,8 @@ def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
     :param env_id: env id
     :raises ValueError: if the file or the entry does not exist
     """
-    yaml = require("yaml")
+    with extra_install_hint("sb3_ve.benchmark"):
+        import yaml
     path = HYPERPARAMS_DIR / f"{algo}.yml"
     if not path.is_file():
         raise ValueError(f"sb3-ve ships no hyperparameter file for algo {algo!r} ({path}).")
@@ -541,13 +494,16 @@ def load_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
 
 def describe_suite(suite: Suite) -> str:
     """
-    The ``--list`` text of a suite: per env its budget, evaluation frequency, methods x seeds and stop rule.
+    The ``--list`` text of a suite: per env its budget, evaluation frequency, methods with their seeds and stop rule.
 
     :param suite: the suite
     """
     lines = [f"{suite.name} (v{suite.version}): {suite.description}"]
     for env in suite.envs:
-        cells = ", ".join(f"{method} x {len(suite.seeds_of(env, method))}" for method in suite.methods_of(env))
+        cells = ", ".join(
+            f"{method} x {len(suite.seeds_of(env, method))} (seeds {' '.join(map(str, suite.seeds_of(env, method)))})"
+            for method in suite.methods_of(env)
+        )
         rule = suite.stop_when.get(env)
         lines.append(
             f"  {env.removeprefix('sb3_ve/')}: {suite.timesteps[env]:,} steps, evaluation every {suite.eval_freq_of(env):,}; "
