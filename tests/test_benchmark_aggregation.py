@@ -26,7 +26,7 @@ from sb3_ve.benchmark import (
     time_to_solve,
     time_to_solve_ratio,
 )
-from sb3_ve.benchmark.plotting import seed_curves
+from sb3_ve.benchmark.metrics import seed_curves
 
 REPO = Path(__file__).resolve().parents[1]
 U_MAZE = "sb3_ve/PointMaze-U-v0"
@@ -274,6 +274,7 @@ def test_archived_v1_aggregates_stay_readable(tmp_path):
     assert all("(archived: suite v1, superseded)" in line or "(archived: suite v2, superseded)" in line for line in headings)
     assert "### pointmaze (archived: suite v2, superseded)" in headings
     assert find_aggregates(REPO / "benchmarks" / "results", archived=False) == [p for p in files if "archive" not in p.parts]
+
     broken = tmp_path / "aggregate.json"
     broken.write_text("{not json")
     with pytest.raises(ValueError, match=str(broken)):
@@ -281,6 +282,29 @@ def test_archived_v1_aggregates_stay_readable(tmp_path):
     broken.write_text("[]")
     with pytest.raises(ValueError, match=r"not an aggregate\.json"):
         load_aggregate(broken)
+
+
+def test_archived_runs_of_methods_no_suite_runs_stay_readable(capsys):
+    """
+    pointmaze v2's extra U cells (methods no current suite runs, so not in METHODS) keep their settings in their
+    result.json: their runs, their aggregate and the archive's table read without a METHODS entry.
+    """
+    from sb3_ve.benchmark import METHODS, main, read_results
+
+    archive = REPO / "benchmarks" / "results" / "archive" / "pointmaze-v2"
+    retired = {"ve_subgoal_freq2", "ve_n_step5", "sac_her_n_step5"}
+    assert not retired & set(METHODS)
+    runs = [run for run in read_results(archive) if run["method"] in retired]
+    assert {run["method"] for run in runs} == retired
+    assert all(run["spec"]["method"] == run["method"] and run["spec"]["hyperparams"] for run in runs)
+    assert all("success_hardest" in run["evaluations"] for run in runs)
+    summary = load_aggregate(archive / "aggregate.json")
+    assert retired <= set(summary["results"][U_MAZE])
+    main(["--table", "--results-dir", str(REPO / "benchmarks" / "results")])
+    table = capsys.readouterr().out
+    block = table[table.index("### pointmaze (archived: suite v2, superseded)") :]
+    header = next(line for line in block.splitlines() if line.startswith("| env | metric |"))
+    assert all(f" {name} |" in header for name in retired)
 
 
 def test_find_aggregates_lists_the_main_suites_first(tmp_path):

@@ -44,7 +44,7 @@ def _snapshot(folder: Path) -> dict[Path, int]:
 
 
 def test_experiments_never_write_into_committed_results(monkeypatch, capsys):
-    """Issue 16's command, with --out benchmarks/results or --save-results, is refused before anything is written."""
+    """An experiment's command, with --out benchmarks/results or --save-results, is refused before anything is written."""
     monkeypatch.chdir(REPO)
     before = _snapshot(COMMITTED)
     had_pointmaze = (COMMITTED / "pointmaze").exists()  # committed once its runs are
@@ -196,11 +196,37 @@ def test_missing_zoo_extra_gives_the_install_hint():
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO, check=False)
     assert process.returncode == 1, process.stderr
-    assert "missing module(s) 'yaml' (package pyyaml)" in process.stderr
-    assert "pip install 'sb3-ve[zoo]'" in process.stderr and "Traceback" not in process.stderr
+    assert "python -m sb3_ve.benchmark needs the Python module 'yaml' (package pyyaml)" in process.stderr
+    assert 'pip install "sb3-ve[zoo]"' in process.stderr and "Traceback" not in process.stderr
     with pytest.raises(SystemExit) as exit_info:  # with the extra installed, --help works
         main(["--help"])
     assert exit_info.value.code == 0
+
+
+def test_table_finds_the_committed_results_from_another_folder(tmp_path):
+    """
+    --table run outside the repository root reads the checkout's committed results (the same tables as from the
+    root); where there are none it names the folders it looked in and --results-dir.
+    """
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    command = [sys.executable, "-m", "sb3_ve.benchmark", "--table", "--no-archive"]
+    at_root = subprocess.run(command, capture_output=True, text=True, env=env, cwd=REPO, check=True).stdout
+    elsewhere = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path, check=False)
+    assert elsewhere.returncode == 0, elsewhere.stderr
+    assert elsewhere.stdout == at_root and "### pointmaze (suite v" in at_root
+    missing = tmp_path / "no-results"
+    process = subprocess.run(
+        [*command, "--results-dir", str(missing)], capture_output=True, text=True, env=env, cwd=tmp_path, check=False
+    )
+    assert process.returncode == 1 and "Traceback" not in process.stderr
+    assert str(missing) in process.stderr and "--results-dir" in process.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    process = subprocess.run(
+        [*command, "--results-dir", str(empty)], capture_output=True, text=True, env=env, cwd=tmp_path, check=False
+    )
+    assert process.returncode == 1 and f"no aggregate.json under {empty}" in process.stderr
+    assert "--results-dir" in process.stderr
 
 
 def _fake_finished_run(suite_dir: Path, spec, wall_time_s: float, commit: str, **spec_changes) -> None:

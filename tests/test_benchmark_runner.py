@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import shlex
@@ -40,39 +41,41 @@ U_MAZE = "sb3_ve/PointMaze-U-v0"
 
 
 def test_suites_build_their_matrices():
-    """Every suite builds a run per env x method x seed of its cells, the method's overrides merged into the YAML entry."""
+    """
+    Every suite builds a run per env x method x seed of its cells. A run's hyperparameters are the shipped file's
+    entry, then the suite's overrides for every algorithm, then those for its algorithm, then the method's; mappings
+    merge key by key.
+    """
     for suite in SUITES.values():
         specs = build_matrix(suite)
         assert len(specs) == sum(len(seeds) for _, _, seeds in suite.cells())
         assert {spec.env for spec in specs} == set(suite.envs)
-    specs = {
-        spec.method: spec
-        for spec in build_matrix(get_suite("stitch-u"), envs=["sb3_ve/PointMaze-U-Constrained-v0"], seeds=[0])
-    }
-    assert specs["sac_her"].algo == "sac" and specs["sac_her"].hyperparams["replay_buffer_class"] == "HerReplayBuffer"
-    assert specs["ve_uniform"].hyperparams["replay_buffer_kwargs"] == {
-        "virtual_fraction": 0.4,
-        "virtual_goal_selection": "uniform",
-    }
-    assert specs["ve_no_imitation"].hyperparams["imitation_coef"] == 0.0
-    assert specs["ve"].hyperparams["imitation_coef"] == 0.1
-    assert {spec.timesteps for spec in specs.values()} == {40_000}
-    # The CPU scale of the benchmark suites: batch 128, [128, 128] networks for actor, critic and pi^h.
-    assert all(spec.hyperparams["batch_size"] == 128 for spec in specs.values())
-    assert all(spec.hyperparams["policy_kwargs"]["net_arch"] == [128, 128] for spec in specs.values())
-    assert specs["ve"].hyperparams["subgoal_net_arch"] == [128, 128] and "subgoal_net_arch" not in specs["sac_her"].hyperparams
-    antmaze = build_matrix(get_suite("antmaze-u"), seeds=[0])
-    assert antmaze[0].eval_freq == 25_000
-    assert all(
-        spec.hyperparams["replay_buffer_kwargs"].get("task_feature_indices") == [0, 1]
-        for spec in antmaze
-        if spec.algo == "vesac"
+        assert len({spec.key for spec in specs}) == len(specs)
+    overrides = {"all": {"batch_size": 77, "replay_buffer_kwargs": {"n_candidates": 5}}, "vesac": {"batch_size": 88}}
+    custom = Suite(
+        "custom",
+        "",
+        (U_MAZE,),
+        ("sac_her", "ve_uniform"),
+        (0,),
+        {U_MAZE: 100},
+        ("success_random",),
+        eval_freqs={U_MAZE: 50},
+        hyperparams=overrides,
     )
-    custom = Suite("custom", "", (U_MAZE,), ("ve",), (0,), {U_MAZE: 100}, ("success_random",), eval_freqs={U_MAZE: 50})
-    assert build_matrix(custom)[0].eval_freq == 50
+    specs = {spec.method: spec for spec in build_matrix(custom)}
+    assert specs["sac_her"].algo == "sac" and specs["ve_uniform"].algo == "vesac"
+    assert specs["sac_her"].hyperparams["batch_size"] == 77 and specs["ve_uniform"].hyperparams["batch_size"] == 88
+    file_entry = load_hyperparams("vesac", U_MAZE)
+    assert specs["ve_uniform"].hyperparams["replay_buffer_kwargs"] == {
+        **file_entry["replay_buffer_kwargs"],
+        "n_candidates": 5,
+        **METHODS["ve_uniform"].hyperparams["replay_buffer_kwargs"],
+    }
+    assert specs["ve_uniform"].hyperparams["learning_rate"] == file_entry["learning_rate"]
+    assert all(spec.eval_freq == 50 and spec.hyperparams["n_timesteps"] == 100 for spec in specs.values())
     smoke = build_matrix(get_suite("smoke"), timesteps=123)
     assert {spec.timesteps for spec in smoke} == {123} and all(s.hyperparams["n_timesteps"] == 123 for s in smoke)
-    assert all(spec.hyperparams["policy_kwargs"] == {"net_arch": [32, 32]} for spec in smoke)
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
 
 
@@ -127,65 +130,117 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
     assert {("ve_tau02", "ve"), ("ve_tau02", "sac_her_tau02")} <= set(get_suite("planner-s").ratios)
 
 
-def test_pointmaze_suite_has_the_issue_budgets():
+def test_suite_definitions_are_consistent():
     """
-    Issue 13's pointmaze (v3): U 40k (sac_her, ve x 5; ablations, oracle, issue 15's baselines RIS and GCSL x 3;
-    evaluation every 5k), S/W/Pi 150k (sac_her, ve x 3; evaluation every 10k; stop once hardest-task success >= 0.8
-    twice); every critic at the point mazes' tau=0.02 of the hyperparameter files.
+    Invariants of every suite: its methods and ratio pairs are in METHODS and every method is run by some suite; a
+    ratio's two methods share an env; every budget is a multiple of the env's evaluation frequency; every report step
+    is one at which each env evaluates, within some budget; every run's config carries its budget and stop rule.
     """
-    suite = get_suite("pointmaze")
-    assert suite.version == 3
-    cells = {(env, method): seeds for env, method, seeds in suite.cells()}
-    assert cells[U_MAZE, "sac_her"] == cells[U_MAZE, "ve"] == (0, 1, 2, 3, 4)
-    u_methods = ("ve_uniform", "ve_no_imitation", "ve_oracle", "ris", "gcsl")
-    for method in u_methods:
-        assert cells[U_MAZE, method] == (0, 1, 2), method
-    assert {method for env, method in cells if env == U_MAZE} == {"sac_her", "ve", *u_methods}
-    specs = {(spec.env, spec.method, spec.seed): spec for spec in build_matrix(suite)}
-    assert len(specs) == 5 + 5 + len(u_methods) * 3 + 3 * (3 + 3)
-    assert {spec.hyperparams["tau"] for spec in specs.values() if spec.algo != "gcsl"} == {0.02}
-    # v2's extra U cells stay methods: 5-step returns (VESAC's buffer keeps the suite's virtual goals; SAC + HER's
-    # is the VE buffer without them) and pi^h every second step (VESAC's default since then)
-    extra = {
-        spec.method: spec for spec in build_matrix(suite, ["ve_n_step5", "sac_her_n_step5", "ve_subgoal_freq2"], [U_MAZE], [0])
-    }
-    assert extra["ve_subgoal_freq2"].hyperparams["subgoal_train_freq"] == 2
-    ve_n = extra["ve_n_step5"].hyperparams
-    assert ve_n["replay_buffer_kwargs"]["n_steps"] == 5 and ve_n["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
-    sac_n = extra["sac_her_n_step5"].hyperparams
-    assert sac_n["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
-    assert sac_n["replay_buffer_kwargs"] == {
-        "goal_selection_strategy": "future",
-        "n_sampled_goal": 4,
-        "virtual_fraction": 0.0,
-        "n_steps": 5,
-        "gamma": sac_n["gamma"],
-    }
-    u = specs[U_MAZE, "ve", 4]
-    assert (u.timesteps, u.eval_freq, u.stop_rule) == (40_000, 5_000, None)
-    for maze in ("S", "W", "Pi"):
-        env = f"sb3_ve/PointMaze-{maze}-v0"
-        assert {method for e, method in cells if e == env} == {"sac_her", "ve"}
-        spec = specs[env, "sac_her", 2]
-        assert (spec.timesteps, spec.eval_freq) == (150_000, 10_000)
-        assert spec.stop_rule == {"metric": "success_hardest", "threshold": 0.8, "evaluations": 2}
-        command = train_command(spec, Path("/run"))
-        assert command[command.index("--goal-eval-stop-metric") + 1] == "success_hardest"
-        assert command[command.index("--goal-eval-stop-evaluations") + 1] == "2"
-    assert "--goal-eval-stop-metric" not in train_command(u, Path("/run"))
-    stitch = get_suite("stitch-u")
-    assert {seeds for *_, seeds in stitch.cells()} == {(0, 1, 2)} and len(stitch.cells()) == 7
-    assert set(stitch.metrics) == {"success_random", "success_hardest", "success_cross_side"}
+    used = set()
+    for suite in SUITES.values():
+        cells = suite.cells()
+        assert cells and all(seeds for *_, seeds in cells), suite.name
+        for env, method, seeds in cells:
+            assert method in METHODS, (suite.name, method)
+            assert len(set(seeds)) == len(seeds), (suite.name, env, method)
+            used.add(method)
+        for method, baseline in suite.ratios:
+            assert method in METHODS and baseline in METHODS, (suite.name, method, baseline)
+            assert any(method in suite.methods_of(env) and baseline in suite.methods_of(env) for env in suite.envs), (
+                suite.name,
+                method,
+                baseline,
+            )
+        for env in suite.envs:
+            assert suite.timesteps[env] % suite.eval_freq_of(env) == 0, (suite.name, env)
+            for step in suite.report_steps:
+                assert step % suite.eval_freq_of(env) == 0, (suite.name, env, step)
+        assert all(step <= max(suite.timesteps.values()) for step in suite.report_steps), suite.name
+        for spec in build_matrix(suite):
+            assert spec.hyperparams["n_timesteps"] == spec.timesteps == suite.timesteps[spec.env]
+            rule = suite.stop_when.get(spec.env)
+            assert spec.stop_rule == (None if rule is None else dataclasses.asdict(rule))
+            command = train_command(spec, Path("/run"))
+            assert command[command.index("-n") + 1] == str(spec.timesteps)
+            assert command[command.index("--goal-eval-freq") + 1] == str(spec.eval_freq)
+            assert ("--goal-eval-stop-metric" in command) == (rule is not None)
+            if rule is not None:
+                assert command[command.index("--goal-eval-stop-metric") + 1] == rule.metric
+                assert command[command.index("--goal-eval-stop-evaluations") + 1] == str(rule.evaluations)
+    assert used == set(METHODS), f"methods no suite runs: {sorted(set(METHODS) - used)}"
+
+
+def test_each_method_changes_only_its_overrides():
+    """
+    A method's run differs from its algorithm's plain method (ve for vesac, sac_her for sac) in the suite only in the
+    hyperparameters it overrides, and it sets each of them to its override.
+    """
+    plain = {"vesac": "ve", "sac": "sac_her"}
+    for suite in SUITES.values():
+        for env in suite.envs:
+            specs = {spec.method: spec for spec in build_matrix(suite, envs=[env], seeds=[0])}
+            for name, spec in specs.items():
+                method = METHODS[name]
+                base = plain.get(method.algo)
+                if base is None or base == name:
+                    continue
+                assert method.hyperparams, name
+                _assert_differs_only_in(
+                    spec, build_matrix(suite, methods=[base], envs=[env], seeds=[0])[0], *method.hyperparams
+                )
+                for key, value in method.hyperparams.items():
+                    if isinstance(value, dict):
+                        assert value.items() <= spec.hyperparams[key].items(), (name, key)
+                    else:
+                        assert spec.hyperparams[key] == value, (name, key)
+
+
+def test_committed_runs_are_the_current_matrix():
+    """Every committed run of a saveable suite was made with the settings its suite asks for now (so it is resumed)."""
+    from sb3_ve.benchmark import RESULTS_DIR, find_results_dir, suite_status
+
+    try:
+        results_dir = find_results_dir(RESULTS_DIR)
+    except FileNotFoundError:
+        pytest.skip("no committed results (not a checkout)")
+    checked = 0
+    for suite in SUITES.values():
+        if not suite.saveable or not (results_dir / suite.name).is_dir():
+            continue
+        status = suite_status(suite, save_results=True, results_dir=results_dir)
+        assert all(not cell["other_settings"] for cell in status["cells"]), (suite.name, status["cells"])
+        checked += sum(len(cell["finished"]) for cell in status["cells"])
+    assert checked > 0
+
+
+def test_matrix_selections():
+    """--methods, --envs and --seeds select runs; with --save-results only among the suite's own cells."""
+    s_maze = "sb3_ve/PointMaze-S-v0"
+    suite = Suite(
+        "two-mazes",
+        "",
+        (U_MAZE, s_maze),
+        ("sac_her", "ve"),
+        (0, 1, 2),
+        {U_MAZE: 400, s_maze: 800},
+        ("success_random",),
+        eval_freq=200,
+        env_methods={U_MAZE: ("sac_her", "ve", "ve_uniform")},
+        method_seeds={U_MAZE: {"ve": (0, 1, 2, 3, 4)}},
+    )
     # a selection: --methods picks methods on each env, --seeds replaces the cells' seeds (experiments)
-    picked = build_matrix(suite, methods=["ve"], envs=[U_MAZE, "sb3_ve/PointMaze-S-v0"])
-    assert sorted((spec.env, spec.seed) for spec in picked) == [("sb3_ve/PointMaze-S-v0", s) for s in range(3)] + [
+    picked = build_matrix(suite, methods=["ve"], envs=[U_MAZE, s_maze])
+    assert sorted((spec.env, spec.seed) for spec in picked) == [(s_maze, s) for s in range(3)] + [
         (U_MAZE, s) for s in range(5)
     ]
+    assert {spec.env: spec.timesteps for spec in picked} == {U_MAZE: 400, s_maze: 800}
+    replaced = build_matrix(suite, methods=["ve_uniform"], envs=[s_maze], seeds=[7])  # outside the suite: experiments
+    assert [(spec.env, spec.method, spec.seed) for spec in replaced] == [(s_maze, "ve_uniform", 7)]
     # within the suite (--save-results): only its cells
     within = build_matrix(suite, methods=["ve_uniform"], seeds=[0, 2], within_suite=True)
     assert sorted((spec.env, spec.seed) for spec in within) == [(U_MAZE, 0), (U_MAZE, 2)]
-    with pytest.raises(ValueError, match="not part of suite 'pointmaze'"):
-        build_matrix(suite, methods=["ve_uniform"], envs=["sb3_ve/PointMaze-S-v0"], within_suite=True)
+    with pytest.raises(ValueError, match="not part of suite 'two-mazes'"):
+        build_matrix(suite, methods=["ve_uniform"], envs=[s_maze], within_suite=True)
     with pytest.raises(ValueError, match=r"unused: methods \[\], seeds \[7\]"):
         build_matrix(suite, seeds=[0, 7], within_suite=True)
     with pytest.raises(ValueError, match="has no env"):
@@ -325,46 +380,31 @@ def test_smoke_suite_runs_and_resumes(tmp_path, capsys):
         main(["--table", "--out", str(tmp_path), "--update-readme", str(readme)])
 
 
-def test_methods_list():
-    """The methods of issues 5, 11, 12, 13 and 15 exist, and each names a shipped hyperparameter file."""
-    assert set(METHODS) == {
-        "sac_her",
-        "ve",
-        "ve_uniform",
-        "ve_no_imitation",
-        "ve_oracle",
-        "ris",
-        "gcsl",
-        "ve_random_candidates",
-        "ve_mean_baseline",
-        "ve_softmax",
-        "ve_laplace",
-        "ve_trajectory_only",
-        "ve_hindsight",
-        "ve_action_repeat4",
-        "sac_her_action_repeat4",
-        "ve_v01",
-        "ve_tau02",
-        "sac_her_tau02",
-        "ve_critic_tau02",
-        "ve_oracle_critic_tau02",
-        "ve_subgoal_freq2",
-        "ve_n_step5",
-        "sac_her_n_step5",
-    }
+def test_methods_name_shipped_hyperparameter_files():
+    """Every method's algorithm has a shipped hyperparameter file with an entry for the U maze."""
     for method in METHODS.values():
         assert load_hyperparams(method.algo, U_MAZE)["policy"] == "MultiInputPolicy", method.name
 
 
 def test_list_prints_every_matrix(capsys):
-    """--list names each env's budget, evaluation frequency, methods x seeds and stop rule."""
+    """--list names each suite's envs with budget, evaluation frequency, methods with their seeds and stop rule, and
+    every method with its algorithm and description."""
     main(["--list"])
     text = capsys.readouterr().out
-    assert "pointmaze (v3)" in text
-    assert "PointMaze-U-v0: 40,000 steps, evaluation every 5,000; sac_her x 5, ve x 5, ve_uniform x 3" in text
-    assert "PointMaze-W-v0: 150,000 steps, evaluation every 10,000; sac_her x 3, ve x 3; stop once success_hardest >= 0.8" in (
-        text
-    )
+    lines = text.splitlines()
+    for suite in SUITES.values():
+        start = lines.index(f"{suite.name} (v{suite.version}): {suite.description}")
+        block = lines[start + 1 : start + 1 + len(suite.envs)]
+        for env in suite.envs:
+            line = next(line for line in block if line.startswith(f"  {env.removeprefix('sb3_ve/')}: "))
+            assert f"{suite.timesteps[env]:,} steps, evaluation every {suite.eval_freq_of(env):,}" in line
+            for method in suite.methods_of(env):
+                seeds = suite.seeds_of(env, method)
+                assert f"{method} x {len(seeds)} (seeds {' '.join(map(str, seeds))})" in line, (suite.name, env, method)
+            rule = suite.stop_when.get(env)
+            assert (rule is not None and rule.describe() in line) or (rule is None and "stop once" not in line)
+    for method in METHODS.values():
+        assert f"method {method.name} ({method.algo}): {method.description}" in text
 
 
 def test_ray_backend(tmp_path):

@@ -1,6 +1,6 @@
 """
 Without the zoo extra (README command 1: ``pip install -e .``), every RL Zoo / plotting entry point fails with a
-message that names the missing module and ``pip install 'sb3-ve[zoo]'``, not a bare ``ModuleNotFoundError``.
+message that names the missing module and ``pip install "sb3-ve[zoo]"``, not a bare ``ModuleNotFoundError``.
 
 The modules are hidden in a subprocess (``sys.modules[name] = None`` makes ``import name`` fail as if it were
 not installed), so these tests run with or without the extras installed. (matplotlib comes with the core
@@ -16,7 +16,7 @@ import pytest
 
 from sb3_ve.utils import EXTRA_MODULES, extra_install_hint
 
-HINT = "pip install 'sb3-ve[zoo]'"
+HINT = 'pip install "sb3-ve[zoo]"'
 
 
 def _run_hidden(module: str, hidden: str, *args: str) -> subprocess.CompletedProcess:
@@ -33,7 +33,7 @@ def _run_hidden(module: str, hidden: str, *args: str) -> subprocess.CompletedPro
 @pytest.mark.parametrize(
     ("module", "hidden"),
     [
-        ("sb3_ve.plot", "yaml"),  # the issue's case: python -m sb3_ve.plot after pip install -e .
+        ("sb3_ve.plot", "yaml"),  # python -m sb3_ve.plot after pip install -e .
         ("sb3_ve.train", "rl_zoo3"),
         ("sb3_ve.train", "yaml"),  # rl_zoo3 needs it: named, not "rl_zoo3 is missing"
         ("sb3_ve.enjoy", "rl_zoo3"),
@@ -71,3 +71,21 @@ def test_hint_finds_the_module_behind_a_wrapped_import_error():
     assert set(EXTRA_MODULES["zoo"]) >= {"rl_zoo3", "yaml", "matplotlib", "requests"}
     with pytest.raises(ValueError, match="Unknown extra"), extra_install_hint("tool", extra="nope"):
         pass
+
+
+def test_every_install_hint_names_its_extra(monkeypatch, tmp_path):
+    """The benchmark's Ray backend and its up-front check give the same hint, naming the extra that installs the module."""
+    pytest.importorskip("rl_zoo3")
+    from sb3_ve.benchmark.execution import _run_ray
+    from sb3_ve.utils import check_extra_modules
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(
+        ModuleNotFoundError, match=r"needs the Python module 'ray' \(package ray\).*pip install \"sb3-ve\[ray\]\""
+    ):
+        _run_ray([], tmp_path, 1, (), None, {})
+    monkeypatch.setitem(sys.modules, "yaml", None)
+    with pytest.raises(ModuleNotFoundError, match=r"tool needs the Python module 'yaml' \(package pyyaml\)") as caught:
+        check_extra_modules("tool", ("matplotlib", "yaml"))
+    assert HINT in str(caught.value) and caught.value.name == "yaml"
+    check_extra_modules("tool", ("matplotlib",))  # installed: nothing happens
