@@ -15,7 +15,9 @@ from matplotlib.patches import Rectangle
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
 from sb3_ve.envs.maze_grid import MazeGrid
-from sb3_ve.plot import find_runs, main, plot_learning_curves, plot_subgoals, plot_task_density, run_info
+from sb3_ve.benchmark.metrics import seed_curves
+from sb3_ve.callbacks import EARLY_STOP_FILE
+from sb3_ve.plot import find_runs, main, plot_learning_curves, plot_subgoals, plot_task_density, read_runs, run_info
 
 ENV = "sb3_ve/PointMaze-U-v0"
 
@@ -100,6 +102,55 @@ def test_curves_cli_and_run_lookup(fake_runs, tmp_path):
         find_runs([tmp_path / "missing"])
 
 
+def test_curves_refuse_an_unknown_metric(fake_runs, tmp_path, capsys):
+    """A metric no run has: the error lists the runs' metrics, the exit status is not 0 and no PNG is written."""
+    out = tmp_path / "typo.png"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["curves", str(fake_runs), "--metric", "success_hardst", "--out", str(out)])
+    assert exit_info.value.code != 0 and not out.exists()
+    error = capsys.readouterr().err
+    assert "'success_hardst'" in error and "--metric" in error
+    assert "final_distance_random, success_random" in error and "time_elapsed" in error
+    with pytest.raises(ValueError, match="success_hardst"):
+        plot_learning_curves([fake_runs], metric="success_hardst")
+
+
+def _steps_run(folder, seed, steps, values, stopped=False):
+    """A run directory evaluated at ``steps``; ``stopped``: its stop rule ended it (early_stop.json)."""
+    folder.mkdir(parents=True)
+    (folder / "run.json").write_text(json.dumps({"method": "ve", "env": ENV, "seed": seed}))
+    with open(folder / "evaluations.csv", "w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(["timesteps", "success_hardest"])
+        writer.writerows(zip(steps, values, strict=True))
+    if stopped:
+        (folder / EARLY_STOP_FILE).write_text(json.dumps({"timesteps": steps[-1]}))
+
+
+def test_curves_align_seeds_as_the_benchmark_does(tmp_path):
+    """
+    python -m sb3_ve.plot and the benchmark's plots align seeds alike (sb3_ve.benchmark.metrics.seed_curves): on
+    every evaluated step, a run stopped early with its final evaluation to the end, seeds evaluated at other steps
+    with their latest value. (The plot used to keep only the steps every seed has: its curve ended where the first
+    seed stopped, 2k here, and seeds evaluated at other steps left no common step.)
+    """
+    _steps_run(tmp_path / "a" / "0", 0, [1000, 2000, 3000, 4000], [0.0, 0.5, 0.6, 0.7])
+    _steps_run(tmp_path / "a" / "1", 1, [1000, 2000], [0.2, 0.9], stopped=True)
+    (line,) = plot_learning_curves([tmp_path / "a"], metric="success_hardest").axes[0].get_lines()
+    assert list(line.get_xdata()) == [1000, 2000, 3000, 4000]
+    assert list(line.get_ydata()) == pytest.approx([0.1, 0.7, 0.75, 0.8])  # seed 1 counts with 0.9 after it stopped
+    runs = read_runs(find_runs([tmp_path / "a"]))
+    steps, values = seed_curves(runs, "success_hardest")
+    assert list(steps) == [1000, 2000, 3000, 4000] and values[1].tolist() == [0.2, 0.9, 0.9, 0.9]
+    # seeds evaluated at other steps: each with its latest evaluation; a run that did not stop says nothing after
+    # its last evaluation, and the mean there is over the seeds with a value
+    _steps_run(tmp_path / "b" / "0", 0, [1000, 2000, 3000], [0.1, 0.2, 0.3])
+    _steps_run(tmp_path / "b" / "1", 1, [1500, 2500], [0.5, 0.7])
+    (line,) = plot_learning_curves([tmp_path / "b"], metric="success_hardest").axes[0].get_lines()
+    assert list(line.get_xdata()) == [1000, 1500, 2000, 2500, 3000]
+    assert list(line.get_ydata()) == pytest.approx([0.1, 0.3, 0.35, 0.45, 0.3])
+
+
 @pytest.fixture(scope="module")
 def saved_vesac(tmp_path_factory):
     """A tiny VESAC on the U-maze (400 steps, flow warmed up) saved with its replay buffer."""
@@ -157,3 +208,28 @@ def test_maze_plots_need_a_maze(saved_vesac):
     """Non-maze envs are refused with a clear error."""
     with pytest.raises(ValueError, match="not an sb3-ve maze"):
         plot_subgoals(saved_vesac / "model.zip", "sb3_ve/Reacher7DoF-v0", n_tasks=1)
+
+
+def test_density_refuses_a_buffer_of_another_maze(saved_vesac, tmp_path, capsys):
+    """A U-maze buffer is not drawn over the S maze: both envs are named, nothing is written."""
+    with pytest.raises(ValueError, match=r"filled on sb3_ve/PointMaze-U-v0, not on sb3_ve/PointMaze-S-v0"):
+        plot_task_density(saved_vesac / "replay_buffer.pkl", "sb3_ve/PointMaze-S-v0", resolution=10)
+    out = tmp_path / "density.png"
+    buffer = str(saved_vesac / "replay_buffer.pkl")
+    with pytest.raises(SystemExit) as exit_info:
+        main(["density", buffer, "--env", "sb3_ve/PointMaze-S-v0", "--resolution", "10", "--out", str(out)])
+    assert exit_info.value.code != 0 and not out.exists()
+    assert "--env sb3_ve/PointMaze-U-v0" in capsys.readouterr().err
+
+
+def test_density_without_a_saved_buffer_names_the_training_flag(tmp_path, capsys):
+    """A run trained without --save-replay-buffer: the error says the buffer is missing and how to save one."""
+    missing = tmp_path / "run" / "replay_buffer.pkl"
+    with pytest.raises(FileNotFoundError, match="--save-replay-buffer") as caught:
+        plot_task_density(missing, ENV)
+    assert f"No replay buffer at {missing}:" in str(caught.value) and ".pkl.pkl" not in str(caught.value)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["density", str(missing), "--env", ENV, "--out", str(tmp_path / "density.png")])
+    assert exit_info.value.code != 0 and not (tmp_path / "density.png").exists()
+    error = capsys.readouterr().err
+    assert "--save-replay-buffer" in error and ".pkl.pkl" not in error
