@@ -14,9 +14,9 @@ from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.patches import Rectangle
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
-from sb3_ve.envs.maze_grid import MazeGrid
 from sb3_ve.benchmark.metrics import seed_curves
 from sb3_ve.callbacks import EARLY_STOP_FILE
+from sb3_ve.envs.maze_grid import MazeGrid
 from sb3_ve.plot import find_runs, main, plot_learning_curves, plot_subgoals, plot_task_density, read_runs, run_info
 
 ENV = "sb3_ve/PointMaze-U-v0"
