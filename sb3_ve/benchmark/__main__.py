@@ -11,6 +11,7 @@ Usage::
     python -m sb3_ve.benchmark --rebuild pointmaze --save-results # results.csv, aggregate.json, plots from the committed runs
     python -m sb3_ve.benchmark --status pointmaze --save-results  # committed and missing runs, the cost of the rest
     python -m sb3_ve.benchmark --table                            # Markdown tables of the committed (and archived) suites
+    python -m sb3_ve.benchmark --table --results-dir ~/sb3-ve/benchmarks/results   # ... of another checkout
     python -m sb3_ve.benchmark --table --out logs/benchmarks      # ... of your experiments
     python -m sb3_ve.benchmark --table --update-readme README.md  # ... also written into the README's results section
 
@@ -72,7 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="run in (and resume from) the committed suite folder <--results-dir>/<suite>/: only the suite's own "
         "matrix at its own budgets (subsets of its envs, methods, seeds are fine)",
     )
-    parser.add_argument("--results-dir", default=RESULTS_DIR, help=f"root of the committed results (default: {RESULTS_DIR})")
+    parser.add_argument(
+        "--results-dir",
+        default=RESULTS_DIR,
+        help=f"root of the committed results (default: {RESULTS_DIR}; --table and --status read the one of this "
+        "package's checkout when the working directory has none)",
+    )
     parser.add_argument("--jobs", type=int, default=None, help="parallel runs (default: number of cores)")
     parser.add_argument("--methods", nargs="+", default=None, help=f"subset of methods ({', '.join(METHODS)})")
     parser.add_argument("--envs", nargs="+", default=None, help="subset of env ids")
