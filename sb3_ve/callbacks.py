@@ -51,7 +51,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ve.buffers import reward_goal_keys
 from sb3_ve.envs.mazes import MazeOracle
-from sb3_ve.envs.registration import maze_env_id
+from sb3_ve.envs.registration import MULTIWORLD_ANT_EVAL_IDS, maze_env_id
 from sb3_ve.evaluation import goal_success_rate
 
 #: evaluation tasks in the order of the CSV columns
@@ -96,11 +96,15 @@ def goal_eval_env_ids(env_id: str) -> dict[str, str]:
       (random start and goal cells over the whole maze, also for the constrained training id),
       ``hardest`` its ``-Hardest-v0`` id, and for the constrained U-maze ``cross_side`` its
       ``-CrossSide-v0`` id;
+    * the authors' Ant mazes ``sb3_ve/{M}[-XY][-Hardest]-v0`` (``AntULong``, ...): ``random`` is the
+      training-task id, ``hardest`` its ``-Hardest-v0`` id (:data:`~sb3_ve.envs.registration.MULTIWORLD_ANT_EVAL_IDS`);
     * any other id (``sb3_ve/Reacher7DoF-v0``, ``FetchReach-v4``, ...): ``random`` only, the id itself.
 
     :param env_id: the training env id
     :return: evaluation task name -> env id
     """
+    if env_id in MULTIWORLD_ANT_EVAL_IDS:
+        return dict(MULTIWORLD_ANT_EVAL_IDS[env_id])
     match = _MAZE_ID.match(env_id)
     if match is None:
         return {"random": env_id}

@@ -14,6 +14,8 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
   oracle-subgoal midpoints;
 * :mod:`sb3_ve.envs.mazes`: :class:`PointMazeVEEnv`, :class:`AntMazeVEEnv` (gymnasium-robotics
   subclasses) and :class:`MazeOracle` / :func:`make_maze_oracle`;
+* :mod:`sb3_ve.envs.ant_mazes`: :class:`MultiworldAntMazeEnv`, the authors' own Ant mazes (multiworld /
+  LEAP: ``sb3_ve/AntULong-v0``, ``sb3_ve/AntFgMed-Hardest-v0``, ...) on current MuJoCo;
 * :mod:`sb3_ve.envs.reacher`: :class:`Reacher7DoFEnv` on gymnasium's Pusher arm;
 * :mod:`sb3_ve.envs.pixel_push`: :class:`FetchPixelPushEnv`, image-based pushing (the paper's Sawyer
   push task) on gymnasium-robotics' Fetch arm. Imported first: on Linux it sets ``MUJOCO_GL=egl``
@@ -26,6 +28,7 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
 from sb3_ve.envs.pixel_push import FetchPixelPushEnv
 
 # isort: split
+from sb3_ve.envs.ant_mazes import MultiworldAntMazeEnv
 from sb3_ve.envs.maze_grid import MAZE_MAPS, TASKS, U_MAZE_SIDES, MazeGrid
 from sb3_ve.envs.mazes import (
     ANT_NOMINAL_OBSERVATION,
@@ -61,6 +64,7 @@ __all__ = [
     "MazeGrid",
     "MazeOracle",
     "MinusOneRewardWrapper",
+    "MultiworldAntMazeEnv",
     "PointMazeVEEnv",
     "Reacher7DoFEnv",
     "make_maze_oracle",

@@ -26,6 +26,14 @@ steps a waypoint controller along the shortest path needs for the hardest task.
 -1/0 rewards natively; :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper` outermost exposes its
 ``compute_reward``.
 
+The authors' own Ant mazes (:class:`~sb3_ve.envs.ant_mazes.MultiworldAntMazeEnv`, the multiworld / LEAP
+mazes of VE's and RIS's ``train_ant.py``; ``{M}`` is ``AntULong`` (U), ``AntFbMed`` (S), ``AntMazeMed`` (Π)
+or ``AntFgMed`` (W)), 600 steps, -1/0 rewards natively, :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper` outermost:
+
+* ``sb3_ve/{M}-v0``: training tasks (the authors' ``{M}TrainEnv``), full-state goals (31-d, the authors');
+* ``sb3_ve/{M}-Hardest-v0``: the authors' test task (``{M}TestEnv``, ``test_mode_case_num=1``);
+* ``sb3_ve/{M}-XY-v0``, ``sb3_ve/{M}-XY-Hardest-v0``: the same with xy goals.
+
 ``sb3_ve/PixelPush-v0``: :class:`~sb3_ve.envs.pixel_push.FetchPixelPushEnv`, image-based pushing (the
 paper's Sawyer push task, §5.1) on gymnasium-robotics' Fetch arm, 50 steps, -1/0 rewards natively
 (``compute_reward`` on the paired goal states), :class:`~sb3_ve.envs.wrappers.GoalMethodsWrapper`
@@ -128,3 +136,57 @@ def register_envs() -> None:
         max_episode_steps=PIXEL_PUSH_EPISODE_STEPS,
         additional_wrappers=(_GOAL_METHODS,),
     )
+    register_multiworld_ant_mazes()
+
+
+# ---------------------------------------------------------------- the authors' Ant mazes (multiworld / LEAP)
+#: multiworld names of the authors' Ant mazes: the paper's U, S, Π and W
+MULTIWORLD_ANT_MAZES = ("AntULong", "AntFbMed", "AntMazeMed", "AntFgMed")
+
+
+def multiworld_ant_maze_id(maze: str = "AntULong", goal_type: str = "full_state", task: str = "uniform") -> str:
+    """
+    Registered id of one of the authors' Ant maze tasks.
+
+    :param maze: one of :data:`MULTIWORLD_ANT_MAZES`
+    :param goal_type: ``"full_state"`` (the authors') or ``"xy"``
+    :param task: ``"uniform"`` (training tasks) or ``"hardest"`` (the authors' test task)
+    :return: e.g. ``"sb3_ve/AntFgMed-XY-Hardest-v0"``
+    """
+    if maze not in MULTIWORLD_ANT_MAZES:
+        raise ValueError(f"Unknown Ant maze {maze!r}: expected one of {MULTIWORLD_ANT_MAZES}.")
+    if goal_type not in ("full_state", "xy"):
+        raise ValueError(f"Unknown goal_type {goal_type!r}: expected 'full_state' or 'xy'.")
+    if task not in ("uniform", "hardest"):
+        raise ValueError(f"Unknown task {task!r}: expected 'uniform' or 'hardest'.")
+    return f"sb3_ve/{maze}{'-XY' if goal_type == 'xy' else ''}{'-Hardest' if task == 'hardest' else ''}-v0"
+
+
+#: id of each of the authors' Ant maze tasks -> its evaluation ids: ``random`` (the training tasks) and
+#: ``hardest`` (the authors' test task)
+MULTIWORLD_ANT_EVAL_IDS: dict[str, dict[str, str]] = {
+    multiworld_ant_maze_id(maze, goal_type, task): {
+        "random": multiworld_ant_maze_id(maze, goal_type, "uniform"),
+        "hardest": multiworld_ant_maze_id(maze, goal_type, "hardest"),
+    }
+    for maze in MULTIWORLD_ANT_MAZES
+    for goal_type in ("full_state", "xy")
+    for task in ("uniform", "hardest")
+}
+
+
+def register_multiworld_ant_mazes() -> None:
+    """Register the ids of the authors' Ant mazes (idempotent)."""
+    for env_id in MULTIWORLD_ANT_EVAL_IDS:
+        maze = env_id.removeprefix("sb3_ve/").split("-")[0]
+        _register(
+            env_id,
+            entry_point="sb3_ve.envs.ant_mazes:MultiworldAntMazeEnv",
+            kwargs={
+                "maze": maze,
+                "goal_type": "xy" if "-XY" in env_id else "full_state",
+                "task": "hardest" if "-Hardest" in env_id else "uniform",
+            },
+            max_episode_steps=ANT_MAZE_EPISODE_STEPS,
+            additional_wrappers=(_GOAL_METHODS,),
+        )

@@ -75,3 +75,23 @@ sb3_ve/AntMaze-U-v0: &ant-xy
 sb3_ve/AntMaze-U-FullState-v0: *ant-xy
 sb3_ve/AntMaze-U-Constrained-v0: *ant-xy
 sb3_ve/AntMaze-U-FullState-Constrained-v0: *ant-xy
+
+# ---------------------------------------------------------------- the authors' Ant mazes (multiworld / LEAP, 600-step episodes)
+# RIS's own ant mazes: sb3_ve/AntULong (U), AntFbMed (S), AntMazeMed (Pi), AntFgMed (W), full-state goals; -XY: xy goals.
+# The settings of the AntMaze entries above; budgets at the VE paper's Fig. 12 checkpoints.
+sb3_ve/AntULong-v0: &mw-ant
+  <<: *ant-xy
+  n_timesteps: !!float 1.5e5          # VE paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-v0: &mw-ant-s
+  <<: *mw-ant
+  n_timesteps: !!float 2e5            # VE paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-v0: &mw-ant-pi
+  <<: *mw-ant
+  n_timesteps: !!float 3e5            # VE paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-v0: &mw-ant-w
+  <<: *mw-ant
+  n_timesteps: !!float 5e5            # VE paper: W checkpoint of Fig. 12
+sb3_ve/AntULong-XY-v0: *mw-ant
+sb3_ve/AntFbMed-XY-v0: *mw-ant-s
+sb3_ve/AntMazeMed-XY-v0: *mw-ant-pi
+sb3_ve/AntFgMed-XY-v0: *mw-ant-w

@@ -110,3 +110,31 @@ sb3_ve/PixelPush-v0:
     virtual_fraction: 0.0             # HER only
   policy_kwargs: "dict(net_arch=[128, 128], features_extractor_class=ImageGoalExtractor)"   # SB3: one encoder each for actor and critic
   monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+# ---------------------------------------------------------------- the authors' Ant mazes (multiworld / LEAP, 600-step episodes)
+# sb3_ve/AntULong (U), AntFbMed (S), AntMazeMed (Pi), AntFgMed (W): full-state goals (the authors'), -XY: xy goals.
+# The settings of the AntMaze entries above; budgets at the paper's Fig. 12 checkpoints.
+sb3_ve/AntULong-v0: &mw-ant-full
+  <<: *ant-full
+  n_timesteps: !!float 1.5e5          # paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 2e5            # paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 3e5            # paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 5e5            # paper: W checkpoint of Fig. 12
+sb3_ve/AntULong-XY-v0: &mw-ant-xy
+  <<: *ant-xy
+  n_timesteps: !!float 1.5e5          # paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 2e5            # paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 3e5            # paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 5e5            # paper: W checkpoint of Fig. 12
