@@ -22,6 +22,7 @@ import sb3_ve  # noqa: F401  (registers the env ids)
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
 from sb3_ve.enjoy import episodes_end_on_success, success_rate_note
 from sb3_ve.enjoy import zoo_arguments as enjoy_arguments
+from sb3_ve.envs.registration import MULTIWORLD_ANT_MAZES, multiworld_ant_maze_id
 from sb3_ve.train import ZOO_DEFAULT_NOTES, annotate_zoo_help, zoo_arguments
 from sb3_ve.zoo import HYPERPARAMS_DIR, has_option, register_zoo
 
@@ -97,7 +98,17 @@ def _expected_env_ids() -> set[str]:
         for goal in ("", "-FullState"):
             ids |= {f"sb3_ve/{agent}-{maze}{goal}-v0" for maze in ("U", "S", "W", "Pi")}
             ids.add(f"sb3_ve/{agent}-U{goal}-Constrained-v0")
-    return ids
+    return ids | MULTIWORLD_ANT_TRAINING_IDS
+
+
+# the authors' own Ant mazes: full-state goals without "FullState" in the id, -XY for xy goals
+MULTIWORLD_ANT_TRAINING_IDS = {
+    multiworld_ant_maze_id(maze, goal) for maze in MULTIWORLD_ANT_MAZES for goal in ("full_state", "xy")
+}
+
+
+def _full_state(env_id: str) -> bool:
+    return "FullState" in env_id or (env_id in MULTIWORLD_ANT_TRAINING_IDS and "-XY" not in env_id)
 
 
 @pytest.mark.parametrize(
@@ -128,7 +139,7 @@ def test_hyperparameter_files(algo, algo_class, buffer_class):
         if algo == "vesac":
             assert (entry["subgoal_learning_rate"], entry["imitation_coef"]) == (1e-4, 0.1)
             assert entry["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
-            assert entry["replay_buffer_kwargs"].get("task_feature_indices") == ([0, 1] if "FullState" in env_id else None)
+            assert entry["replay_buffer_kwargs"].get("task_feature_indices") == ([0, 1] if _full_state(env_id) else None)
     # every batch size below the paper's says so beside the value
     for line in path.read_text().splitlines():
         if line.strip().startswith("batch_size:"):
