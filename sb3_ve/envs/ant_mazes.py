@@ -185,7 +185,11 @@ PAPER_MAZE_NAMES = {layout.paper_name: name for name, layout in ANT_MAZE_LAYOUTS
 
 
 def resolve_ant_maze(maze: str | AntMazeLayout) -> AntMazeLayout:
-    """The layout of a maze given by multiworld name (``"AntULong"``), paper name (``"U"``, ``"Pi"``) or as a layout."""
+    """
+    The layout of a maze given by multiworld name (``"AntULong"``), paper name (``"U"``, ``"Pi"``) or as a layout.
+
+    :param maze: the name, or a layout (returned as it is)
+    """
     if isinstance(maze, AntMazeLayout):
         return maze
     name = PAPER_MAZE_NAMES.get("Pi" if maze == "Π" else maze, maze)
@@ -268,13 +272,25 @@ def euler_features(quaternion: np.ndarray) -> np.ndarray:
 
 
 def state_observation(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
-    """The 31-d observation (:data:`OBSERVATION_LAYOUT`) of the Ant's ``qpos`` (15) and ``qvel`` (14), shape (..., 31)."""
+    """
+    The 31-d observation (:data:`OBSERVATION_LAYOUT`) of the Ant's joint positions and velocities.
+
+    :param qpos: positions, shape (..., 15): torso xyz, torso quaternion (w, x, y, z), 8 joint angles
+    :param qvel: velocities, shape (..., 14)
+    :return: observations, shape (..., 31)
+    """
     qpos, qvel = np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64)
     return np.concatenate([qpos[..., :3], euler_features(qpos[..., 3:7]), qpos[..., 7:15], qvel[..., :14]], axis=-1)
 
 
 def rest_qpos(xy: np.ndarray, quaternion: np.ndarray = HEADING_QUATERNIONS[0]) -> np.ndarray:
-    """``qpos`` of the rest pose at ``xy`` with heading ``quaternion`` (shape (..., 2) and (..., 4) -> (..., 15))."""
+    """
+    ``qpos`` of the Ant at rest (height :data:`REST_HEIGHT`, joints :data:`REST_JOINTS`) at ``xy``.
+
+    :param xy: torso positions, shape (..., 2)
+    :param quaternion: torso orientation (w, x, y, z), shape (4,) or (..., 4); default heading 0°
+    :return: positions, shape (..., 15)
+    """
     xy = np.asarray(xy, dtype=np.float64)
     shape = xy.shape[:-1]
     height = np.full((*shape, 1), REST_HEIGHT)
@@ -302,7 +318,12 @@ class StateGoalMazeOracle(MazeOracle):
         self.goal_dim = self.obs_dim
 
     def goal_state(self, xy: np.ndarray) -> np.ndarray:
-        """Goal of the agent at rest at ``xy`` (..., 2): its observation, shape (..., obs_dim)."""
+        """
+        Goal of the agent at rest at ``xy``: its observation.
+
+        :param xy: positions, shape (..., 2)
+        :return: goals, shape (..., obs_dim)
+        """
         return self.goal_observation(xy)
 
 
