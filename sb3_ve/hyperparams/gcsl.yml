@@ -91,3 +91,22 @@ sb3_ve/Reacher7DoF-v0: &arm
 FetchReach-v4:
   <<: *arm
   n_timesteps: !!float 2e4            # sac.yml's (not in the paper)
+
+# ---------------------------------------------------------------- the authors' Ant mazes (multiworld / LEAP, 600-step episodes)
+# sb3_ve/AntULong (U), AntFbMed (S), AntMazeMed (Pi), AntFgMed (W): full-state goals; -XY: xy goals. sac.yml's sizes.
+sb3_ve/AntULong-v0: &mw-ant
+  <<: *ant-full
+  n_timesteps: !!float 1.5e5          # paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-v0: &mw-ant-s
+  <<: *mw-ant
+  n_timesteps: !!float 2e5            # paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-v0: &mw-ant-pi
+  <<: *mw-ant
+  n_timesteps: !!float 3e5            # paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-v0: &mw-ant-w
+  <<: *mw-ant
+  n_timesteps: !!float 5e5            # paper: W checkpoint of Fig. 12
+sb3_ve/AntULong-XY-v0: *mw-ant
+sb3_ve/AntFbMed-XY-v0: *mw-ant-s
+sb3_ve/AntMazeMed-XY-v0: *mw-ant-pi
+sb3_ve/AntFgMed-XY-v0: *mw-ant-w
