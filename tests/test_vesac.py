@@ -18,7 +18,9 @@ from stable_baselines3.her import HerReplayBuffer
 from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.vesac.extractors import TaskRepresentation
-from sb3_ve.vesac.vesac import gaussian_kl, reverse_mixture_kl, soft_update
+from sb3_ve.vesac.imitation import gaussian_kl, reverse_mixture_kl
+from sb3_ve.vesac.planner import PlannerConfig
+from sb3_ve.vesac.vesac import MOVED_PARAMETERS, nest_moved_parameters, soft_update
 
 gym.register_envs(gymnasium_robotics)
 
@@ -30,9 +32,10 @@ def make_maze(max_episode_steps: int = 30) -> gym.Env:
 
 
 def small_vesac(env=None, **kwargs) -> VESAC:
+    """A small VESAC; the settings of pi^h, the planner and the imitation may be given flat (moved into their dicts)."""
     params = dict(batch_size=32, learning_starts=64, buffer_size=5_000, seed=0, policy_kwargs=dict(SMALL))
     params.update(kwargs)
-    return VESAC("MultiInputPolicy", env if env is not None else make_maze(), **params)
+    return VESAC("MultiInputPolicy", env if env is not None else make_maze(), **nest_moved_parameters(params))
 
 
 def test_gaussian_kl_matches_monte_carlo():
@@ -88,7 +91,7 @@ def test_prior_tau_sets_the_priors_soft_update_apart_from_the_critics(tmp_path):
     model.learn(64)
     _assert_one_step_moves_targets_by(model, critic_rate=0.25, prior_rate=0.5)
     model.save(tmp_path / "model")
-    assert VESAC.load(tmp_path / "model").prior_tau == 0.5
+    assert VESAC.load(tmp_path / "model").imitation_config.prior_tau == 0.5
     with pytest.raises(ValueError, match="prior_tau"):
         small_vesac(prior_tau=1.5)
 
@@ -99,8 +102,8 @@ def test_reward_convention_is_checked():
     with pytest.raises(ValueError, match=r"MinusOneRewardWrapper.*value_bounds"):
         VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32)
     model = VESAC("MultiInputPolicy", env, learning_starts=64, batch_size=32, value_bounds=(0.0, 100.0))
-    assert (model._v_min, model._v_max) == (0.0, 100.0)
-    assert (small_vesac()._v_min, small_vesac()._v_max) == (pytest.approx(-100.0), 0.0)
+    assert (model.planner.v_min, model.planner.v_max) == (0.0, 100.0)
+    assert (small_vesac().planner.v_min, small_vesac().planner.v_max) == (pytest.approx(-100.0), 0.0)
 
 
 def test_bad_arguments():
@@ -123,6 +126,52 @@ def test_bad_arguments():
         small_vesac(use_sde=True)
     with pytest.raises(TypeError, match="Dict observation space"):
         VESAC("MultiInputPolicy", "Pendulum-v1")
+    with pytest.raises(ValueError, match="n_subgoals"):
+        small_vesac(n_subgoals=0)
+
+
+@pytest.mark.parametrize(
+    "name,value",
+    [("batch_size", 0), ("batch_size", -8), ("buffer_size", 0), ("learning_starts", -1), ("gradient_steps", 0),
+     ("gradient_steps", -2), ("n_subgoal_samples", 0), ("target_update_interval", 0), ("train_freq", 0),
+     ("train_freq", (0, "step")), ("n_steps", 0)],
+)  # fmt: skip
+def test_sizes_are_checked_at_construction(name, value):
+    """Sizes and counts that SB3 would only trip over inside numpy or torch are refused up front, naming the argument."""
+    with pytest.raises(ValueError, match=name):
+        small_vesac(**{name: value})
+    assert small_vesac(gradient_steps=-1, learning_starts=0).gradient_steps == -1
+
+
+def test_moved_and_removed_arguments_name_their_new_spelling():
+    """sb3-ve 0.1's flat arguments raise a TypeError naming their keyword dict; other unknown names get the nearest one."""
+    env = make_maze()
+    for name, target in MOVED_PARAMETERS.items():
+        with pytest.raises(
+            TypeError, match=rf"VESAC\({name}=\.\.\.\) was removed in sb3-ve 0\.2: pass {target}=dict\({name}="
+        ):
+            VESAC("MultiInputPolicy", env, **{name: 1})
+    with pytest.raises(TypeError, match=r"VESAC\(prior=\.\.\.\) was removed.*target actor"):
+        VESAC("MultiInputPolicy", env, prior="target")
+    with pytest.raises(TypeError, match=r"unexpected keyword argument 'imitaton_coef'\. Did you mean 'imitation_coef'"):
+        VESAC("MultiInputPolicy", env, imitaton_coef=0.1)
+    with pytest.raises(TypeError, match=r"planner_kwargs got an unknown key 'subgoal_weightng'.*'subgoal_weighting'"):
+        small_vesac(planner_kwargs=dict(subgoal_weightng="softmax"))
+    with pytest.raises(TypeError, match="imitation_kwargs got an unknown key 'kl'"):
+        small_vesac(imitation_kwargs=dict(kl="reverse_mixture"))
+    # the retired switches are refused by the configs
+    for key, value in (("subgoal_weighting", "exp"), ("subgoal_objective", "awr+hindsight")):
+        with pytest.raises(ValueError, match=key):
+            small_vesac(planner_kwargs={key: value})
+    with pytest.raises(ValueError, match="subgoal_source"):
+        small_vesac(imitation_kwargs=dict(subgoal_source="random"))
+    # the old spelling, nested, is today's
+    old = {"subgoal_net_arch": [8], "policy_kwargs": {"net_arch": [4]}, "subgoal_train_freq": 1, "prior_tau": 0.1}
+    assert nest_moved_parameters(old) == {
+        "policy_kwargs": {"net_arch": [4], "subgoal_net_arch": [8]},
+        "planner_kwargs": {"subgoal_train_freq": 1},
+        "imitation_kwargs": {"prior_tau": 0.1},
+    }
 
 
 def test_distance_and_subgoal_cost():
@@ -135,40 +184,40 @@ def test_distance_and_subgoal_cost():
     # vector envs: z_s = [observation, achieved_goal], z_g = desired_goal
     th.testing.assert_close(task.state, th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float())
     th.testing.assert_close(task.goal, obs["desired_goal"].float())
-    dist = model.distance(task)
+    dist = model.planner.distance(task)
     with th.no_grad():
         full = {k: v.float() for k, v in obs.items()}
         q = th.cat(model.critic(full, model.actor(full, deterministic=True)), dim=1).min(dim=1)[0]
     assert th.allclose(dist, -q.clamp(-100.0, 0.0))
     assert (dist >= 0).all() and (dist <= 100).all()
     # another convention through value_bounds: distance = v_max - clamp(V), zero at v_max
-    model._v_min, model._v_max = -50.0, -10.0
-    assert th.allclose(model.distance(task), -10.0 - q.clamp(-50.0, -10.0))
-    model._v_min, model._v_max = -100.0, 0.0
+    model.planner.v_min, model.planner.v_max = -50.0, -10.0
+    assert th.allclose(model.planner.distance(task), -10.0 - q.clamp(-50.0, -10.0))
+    model.planner.v_min, model.planner.v_max = -100.0, 0.0
     # cost of a subgoal sequence = ||[|V(s, sg)|, |V(sg, g)|]||_inf for k = 1
     subgoal = th.cat([obs["observation"], obs["achieved_goal"]], dim=-1).float()[th.randperm(16)]
-    cost = model.subgoal_cost(task, subgoal[:, None, None])[:, 0]
+    cost = model.planner.subgoal_cost(task, subgoal[:, None, None])[:, 0]
     sg_goal = subgoal[:, -obs["achieved_goal"].shape[-1] :]  # the goal a subgoal state achieves: its achieved_goal
     th.testing.assert_close(model.policy.goal_of_state(subgoal), sg_goal)
-    leg1 = model.distance(TaskRepresentation(task.state, sg_goal))
-    leg2 = model.distance(TaskRepresentation(subgoal, task.goal))
+    leg1 = model.planner.distance(TaskRepresentation(task.state, sg_goal))
+    leg2 = model.planner.distance(TaskRepresentation(subgoal, task.goal))
     assert th.allclose(cost, th.maximum(leg1, leg2), atol=1e-5)
-    model.subgoal_p_norm = 2.0
-    cost2 = model.subgoal_cost(task, subgoal[:, None, None])[:, 0]
+    model.planner.p_norm = 2.0
+    cost2 = model.planner.subgoal_cost(task, subgoal[:, None, None])[:, 0]
     assert th.allclose(cost2, th.sqrt(leg1**2 + leg2**2), atol=1e-4)
 
 
 @pytest.mark.parametrize(
     "weighting,baseline,max_ratio",
-    [("softmax", "mean", 0.85), ("exp", "mean", 0.6), ("normalized", "mean", 0.6), ("normalized", "direct", 0.8)],
+    [("softmax", "mean", 0.85), ("normalized", "mean", 0.6), ("normalized", "direct", 0.8)],
 )
 def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, baseline, max_ratio):
     """With a known cost, AWR updates pull pi^h toward cheaper buffer candidates: the mean's cost drops.
 
     The batch softmax with lambda = 0.1 puts almost all weight on the row with the largest advantage,
-    so it moves slower than the clipped exponential and the normalized weights (measured: x0.74 against
-    x0.38 and x0.40 in 150 steps). The "direct" baseline is a fixed cost of the task without subgoal (3): pi^h
-    moves to the weighted mean of the best candidates, not beyond it (measured: x0.69).
+    so it moves slower than the normalized weights (measured: x0.74 against x0.40 in 150 steps). The "direct"
+    baseline is a fixed cost of the task without subgoal (3): pi^h moves to the weighted mean of the best
+    candidates, not beyond it (measured: x0.69).
     """
     model = small_vesac(
         subgoal_candidates="random",
@@ -186,12 +235,12 @@ def test_subgoal_loss_moves_toward_lower_cost_candidate(monkeypatch, weighting, 
     def fake_cost(task_, subgoals):  # cost = distance to a fixed "ideal" subgoal, subgoals (n, k, S)
         return (subgoals - target_state).norm(dim=-1).amax(dim=-1)
 
-    monkeypatch.setattr(model, "sequence_cost", fake_cost)
-    monkeypatch.setattr(model, "distance", lambda task_: th.full((task_.state.shape[0],), 3.0))
+    monkeypatch.setattr(model.planner, "sequence_cost", fake_cost)
+    monkeypatch.setattr(model.planner, "distance", lambda task_: th.full((task_.state.shape[0],), 3.0))
     before = fake_cost(task, model.subgoal_net(task)[0].detach()).mean()
     for _ in range(150):
         mean, log_std = model.subgoal_net(task)
-        loss, stats = model._subgoal_loss(task, mean, log_std, sources)
+        loss, stats = model.planner.awr_loss(task, mean, log_std, sources, model.replay_buffer, None)  # all 64 rows
         model.subgoal_net.optimizer.zero_grad()
         loss.backward()
         model.subgoal_net.optimizer.step()
@@ -209,8 +258,9 @@ def test_normalized_weights_have_a_sizeable_effective_sample_size():
     model = small_vesac()
     gen = th.Generator().manual_seed(0)
     advantage = th.randn(256, generator=gen)  # spread 1, half of the rows positive
-    model.subgoal_weighting, model.subgoal_temperature = "normalized", 1.0
-    weights = model._subgoal_weights(advantage)
+    planner = model.planner
+    planner.config, planner.temperature = PlannerConfig(subgoal_weighting="normalized"), 1.0
+    weights = planner.weights(advantage)
     positive = advantage > 0
     expected = th.where(positive, th.exp(advantage / advantage.std()), th.zeros_like(advantage))
     th.testing.assert_close(weights, expected / expected.sum())
@@ -218,22 +268,22 @@ def test_normalized_weights_have_a_sizeable_effective_sample_size():
     # measured 50 of 256 rows (expected about 0.53 of the positive half for Gaussian advantages)
     assert ess > 0.15 * len(advantage)
     assert (weights[~positive] == 0).all()
-    model.subgoal_weighting, model.subgoal_temperature = "softmax", 0.1
-    softmax = model._subgoal_weights(advantage)
+    planner.config, planner.temperature = PlannerConfig(subgoal_weighting="softmax"), 0.1
+    softmax = planner.weights(advantage)
     assert softmax.sum() ** 2 / (softmax**2).sum() < 3
     # no row beats pi^h's mean: no update
-    model.subgoal_weighting, model.subgoal_temperature = "normalized", 1.0
-    assert (model._subgoal_weights(-advantage.abs()) == 0).all()
+    planner.config, planner.temperature = PlannerConfig(subgoal_weighting="normalized"), 1.0
+    assert (planner.weights(-advantage.abs()) == 0).all()
 
 
 def test_trajectory_candidates_are_the_buffer_states_plus_random_ones():
     """The default candidates: the buffer's two trajectory slots (as state representations) and n random states."""
     model = small_vesac(n_subgoal_candidates=3)
-    assert model.subgoal_candidates == "trajectory"
+    assert model.planner_config.subgoal_candidates == "trajectory"
     model.learn(100)
     _, sources = model.replay_buffer.sample_with_sources(16)
     np.random.seed(5)
-    candidates, valid = model._subgoal_candidates(sources)
+    candidates, valid = model.planner.candidates(model.replay_buffer, sources, None)
     assert candidates.shape == (16, 2 + 3, 1, model.subgoal_net.state_dim)
     np.random.seed(5)
     states, traj_valid = model.replay_buffer.trajectory_subgoal_candidates(sources, 1)
@@ -243,7 +293,7 @@ def test_trajectory_candidates_are_the_buffer_states_plus_random_ones():
     assert valid[:, 2:].all()
     random_only = small_vesac(subgoal_candidates="random", n_subgoal_candidates=3)
     random_only.learn(100)
-    candidates, valid = random_only._subgoal_candidates(sources)
+    candidates, valid = random_only.planner.candidates(random_only.replay_buffer, sources, None)
     assert candidates.shape == (16, 3, 1, random_only.subgoal_net.state_dim) and valid.all()
 
 
@@ -252,19 +302,19 @@ def test_subgoal_batch_size_trains_pi_h_on_a_subset_and_imitation_on_all_rows(mo
     model = small_vesac(subgoal_batch_size=8, n_subgoal_samples=2, subgoal_train_freq=1)
     model.learn(100)
     seen = {}
-    loss_fn, kl_fn = model._subgoal_loss, model._imitation_kl
+    loss_fn, kl_fn = model.planner.awr_loss, model.imitation.kl
 
-    def spy_loss(task, mean, log_std, sources):
+    def spy_loss(task, mean, log_std, sources, *args):
         seen["subgoal_rows"] = mean.shape[0]
         seen["sources_rows"] = len(sources.kind)
-        return loss_fn(task, mean, log_std, sources)
+        return loss_fn(task, mean, log_std, sources, *args)
 
-    def spy_kl(task, subgoals, mean_pi, log_std_pi):
+    def spy_kl(task, subgoals, *args):
         seen["kl_rows"] = subgoals.shape[0]
-        return kl_fn(task, subgoals, mean_pi, log_std_pi)
+        return kl_fn(task, subgoals, *args)
 
-    monkeypatch.setattr(model, "_subgoal_loss", spy_loss)
-    monkeypatch.setattr(model, "_imitation_kl", spy_kl)
+    monkeypatch.setattr(model.planner, "awr_loss", spy_loss)
+    monkeypatch.setattr(model.imitation, "kl", spy_kl)
     model.train(gradient_steps=1, batch_size=32)
     assert seen == {"subgoal_rows": 8, "sources_rows": 8, "kl_rows": 32}
 
@@ -274,7 +324,7 @@ def test_subgoal_train_freq_trains_pi_h_every_nth_step_and_imitation_every_step(
     model = small_vesac(subgoal_train_freq=2)
     model.learn(100)
     calls = {"subgoal_loss": 0, "kl": 0}
-    loss_fn, kl_fn = model._subgoal_loss, model._imitation_kl
+    loss_fn, kl_fn = model.planner.loss, model.imitation.kl
 
     def spy_loss(*args):
         calls["subgoal_loss"] += 1
@@ -284,8 +334,8 @@ def test_subgoal_train_freq_trains_pi_h_every_nth_step_and_imitation_every_step(
         calls["kl"] += 1
         return kl_fn(*args)
 
-    monkeypatch.setattr(model, "_subgoal_loss", spy_loss)
-    monkeypatch.setattr(model, "_imitation_kl", spy_kl)
+    monkeypatch.setattr(model.planner, "loss", spy_loss)
+    monkeypatch.setattr(model.imitation, "kl", spy_kl)
     before = [p.detach().clone() for p in model.subgoal_net.parameters()]
     start = model._n_updates
     model.train(gradient_steps=6, batch_size=32)
@@ -304,7 +354,7 @@ def test_subgoal_train_freq_trains_pi_h_every_nth_step_and_imitation_every_step(
 def test_hindsight_objective_regresses_on_path_midpoints_without_values(monkeypatch):
     """
     subgoal_objective="hindsight": the loss is -mean log pi^h(midpoint | s, g) over the actual rows, with the buffer's
-    hindsight subgoals as targets, and no value of the critic is evaluated; "awr+hindsight" adds the AWR loss.
+    hindsight subgoals as targets, and no value of the critic is evaluated.
     """
     model = small_vesac(subgoal_objective="hindsight")
     model.learn(100)
@@ -315,25 +365,15 @@ def test_hindsight_objective_regresses_on_path_midpoints_without_values(monkeypa
     def no_values(*args, **kwargs):
         raise AssertionError("the hindsight objective evaluates no value")
 
-    monkeypatch.setattr(model, "sequence_cost", no_values)
-    monkeypatch.setattr(model, "distance", no_values)
-    loss, stats = model._subgoal_loss(task, mean, log_std, sources)
+    monkeypatch.setattr(model.planner, "sequence_cost", no_values)
+    monkeypatch.setattr(model.planner, "distance", no_values)
+    loss, stats = model.planner.loss(task, mean, log_std, sources, model.replay_buffer, None)
     states, has_path = model.replay_buffer.hindsight_subgoals(sources, 1)
     targets = th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
     rows = th.as_tensor(has_path)
     expected = -th.distributions.Normal(mean[rows], log_std[rows].exp()).log_prob(targets[rows]).sum(dim=(1, 2)).mean()
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
     assert set(stats) == {"hindsight_loss"} and has_path.sum() == int(0.8 * 32) - int(0.4 * 32)  # the actual rows
-    monkeypatch.undo()
-    both = small_vesac(subgoal_objective="awr+hindsight")
-    both.learn(100)
-    np.random.seed(0)
-    loss_both, stats_both = both._subgoal_loss(task, mean, log_std, sources)
-    np.random.seed(0)
-    awr_loss, _ = both._awr_subgoal_loss(task, mean, log_std, sources)
-    hindsight = both._hindsight_subgoal_loss(mean, log_std, sources)
-    assert loss_both.item() == pytest.approx(awr_loss.item() + hindsight.item(), rel=1e-5)
-    assert {"advantage", "distance", "weight_ess", "hindsight_loss"} == set(stats_both)
     with pytest.raises(ValueError, match="subgoal_objective"):
         small_vesac(subgoal_objective="bc")
 
@@ -346,7 +386,7 @@ def test_laplace_subgoal_distribution(tmp_path):
     mean, log_std = model.policy.plan(obs)
     assert isinstance(model.subgoal_net.make_distribution(mean, log_std), th.distributions.Laplace)
     th.manual_seed(0)
-    samples = model._kl_subgoals(obs, mean.detach(), log_std.detach())
+    samples = model.imitation.subgoals(obs, mean.detach(), log_std.detach())
     th.manual_seed(0)
     expected = th.distributions.Laplace(mean.detach(), log_std.detach().exp()).sample((model.n_subgoal_samples,))
     th.testing.assert_close(samples, expected.transpose(0, 1))
@@ -399,10 +439,10 @@ def test_kl_term_uses_target_actor_and_planned_subgoals():
     obs = model.replay_buffer.sample(8).observations
     task = model.policy.represent(obs)
     mean_h, log_std_h = model.policy.plan(obs)
-    subgoals = model._kl_subgoals(obs, mean_h.detach(), log_std_h.detach())
+    subgoals = model.imitation.subgoals(obs, mean_h.detach(), log_std_h.detach())
     assert subgoals.shape == (8, model.n_subgoal_samples, 1, model.subgoal_net.state_dim)
     mean_pi, log_std_pi, _ = model.actor.get_action_dist_params(obs)
-    kl = model._imitation_kl(task, subgoals, mean_pi, log_std_pi)
+    kl = model.imitation.kl(task, subgoals, mean_pi, log_std_pi, mean_pi)
     # by hand, row by row
     expected = []
     for b in range(8):
@@ -416,14 +456,15 @@ def test_kl_term_uses_target_actor_and_planned_subgoals():
             mp, lp, _ = model.actor_target.get_action_dist_params(prior_obs)
             expected.append(gaussian_kl(mp, lp, mean_pi[b : b + 1], log_std_pi[b : b + 1]))
     assert kl.item() == pytest.approx(th.cat(expected).mean().item(), rel=1e-4)
-    # the prior is the target actor, so perturbing the online actor's target does change it
-    model.prior = "current"
-    kl_current = model._imitation_kl(task, subgoals, mean_pi, log_std_pi)
-    assert kl_current.item() != pytest.approx(kl.item(), rel=1e-6)
+    # the prior is the target actor: moving it moves the term
+    with th.no_grad():
+        for param in model.actor_target.parameters():
+            param.add_(0.1)
+    assert model.imitation.kl(task, subgoals, mean_pi, log_std_pi, mean_pi).item() != pytest.approx(kl.item(), rel=1e-6)
 
 
-def test_subgoal_sources_random_and_oracle():
-    """Random subgoals are buffer states; the oracle's subgoals are used as given."""
+def test_oracle_subgoals_are_used_as_given():
+    """The oracle's subgoals are used as given."""
     calls = []
 
     def oracle(observations, desired_goal):
@@ -435,26 +476,18 @@ def test_subgoal_sources_random_and_oracle():
     assert calls and all(n == 32 for n in calls)
     obs = model.replay_buffer.sample(4).observations
     mean_h, log_std_h = model.policy.plan(obs)
-    sg = model._kl_subgoals(obs, mean_h, log_std_h)
+    sg = model.imitation.subgoals(obs, mean_h, log_std_h)
     np.testing.assert_allclose(sg[:, 0, 0, -2:].numpy(), obs["desired_goal"].numpy(), rtol=1e-6)
-    model_random = small_vesac(subgoal_source="random")
-    model_random.learn(80)
-    states = model_random.replay_buffer
-    sg = model_random._kl_subgoals(obs, mean_h, log_std_h)
-    stored = np.concatenate([states.next_observations["observation"], states.next_observations["achieved_goal"]], axis=-1)
-    stored = stored[: states.pos, 0]
-    for row in sg.reshape(-1, sg.shape[-1]).numpy()[:10]:
-        assert np.isclose(stored, row, atol=1e-5).all(axis=1).any()
 
 
 def test_oracle_subgoals_from_the_env():
     """subgoal_source="oracle" without a callable takes the sb3_ve maze env's oracle (the ve_oracle method)."""
     model = small_vesac(gym.make("sb3_ve/PointMaze-U-v0", max_episode_steps=30), subgoal_source="oracle")
-    assert model.subgoal_oracle is not None
+    assert model.imitation_config.subgoal_oracle is not None
     model.learn(80)
     obs = model.replay_buffer.sample(4).observations
     mean_h, log_std_h = model.policy.plan(obs)
-    sg = model._kl_subgoals(obs, mean_h, log_std_h)
+    sg = model.imitation.subgoals(obs, mean_h, log_std_h)
     numpy_obs = {key: value.numpy() for key, value in obs.items()}
     expected = model.env.get_attr("oracle")[0](numpy_obs, numpy_obs["desired_goal"])
     np.testing.assert_allclose(sg[:, 0, 0].numpy(), expected, rtol=1e-6)
@@ -493,14 +526,14 @@ def test_reverse_mixture_estimator_trains_and_uses_the_actor_sample(monkeypatch)
     model = small_vesac(kl_estimator="reverse_mixture", ent_coef=0.0, n_subgoal_samples=3)
     model.learn(80)
     seen = {}
-    original = model._reverse_mixture_kl
+    original = model.imitation.kl
 
     def spy(task, subgoals, mean_pi, log_std_pi, gaussian_actions):
         seen["u"] = gaussian_actions
         seen["n"] = subgoals.shape[1]
         return original(task, subgoals, mean_pi, log_std_pi, gaussian_actions)
 
-    monkeypatch.setattr(model, "_reverse_mixture_kl", spy)
+    monkeypatch.setattr(model.imitation, "kl", spy)
     model.set_logger(Logger(None, []))
     model.train(gradient_steps=1, batch_size=32)
     assert seen["n"] == 3 and seen["u"].shape == (32, 2) and seen["u"].requires_grad

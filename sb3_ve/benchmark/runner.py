@@ -538,6 +538,24 @@ def _difference(name: str, there: Any, now: Any) -> str:
 SETTINGS_ADDED_LATER: dict[str, Any] = {"subgoal_train_freq": 1}
 
 
+def _made_hyperparams(made: dict[str, Any], wanted: dict[str, Any]) -> dict[str, Any]:
+    """
+    A finished run's recorded hyperparameters in today's spelling: VESAC's arguments that moved into keyword dicts
+    (:func:`sb3_ve.vesac.vesac.nest_moved_parameters`), and the :data:`SETTINGS_ADDED_LATER` that ``wanted`` names at
+    the value they had.
+    """
+    from sb3_ve.vesac.vesac import MOVED_PARAMETERS, nest_moved_parameters
+
+    made = nest_moved_parameters(made)
+    for key, value in SETTINGS_ADDED_LATER.items():
+        where = MOVED_PARAMETERS.get(key)
+        if where is None and key in wanted and key not in made:
+            made[key] = value
+        elif where is not None and key in (wanted.get(where) or {}) and key not in (made.get(where) or {}):
+            made[where] = {key: value, **(made.get(where) or {})}
+    return made
+
+
 def check_finished_run(suite_dir: Path, spec: RunSpec) -> bool:
     """
     Whether a run is finished (has its ``result.json``) with the settings of ``spec``.
@@ -556,8 +574,7 @@ def check_finished_run(suite_dir: Path, spec: RunSpec) -> bool:
     if made is None:  # results of sb3-ve before the spec was recorded: compare what they have
         made = {**wanted, "timesteps": result.get("timesteps"), "suite_version": result.get("suite_version", 1)}
     if isinstance(made.get("hyperparams"), dict) and isinstance(wanted.get("hyperparams"), dict):
-        then = {key: value for key, value in SETTINGS_ADDED_LATER.items() if key in wanted["hyperparams"]}
-        made = {**made, "hyperparams": {**then, **made["hyperparams"]}}
+        made = {**made, "hyperparams": _made_hyperparams(made["hyperparams"], wanted["hyperparams"])}
     differing = sorted(key for key in wanted if key != "suite" and made.get(key) != wanted[key])
     if differing:
         details = "; ".join(_difference(key, made.get(key), wanted[key]) for key in differing)

@@ -72,14 +72,14 @@ METHODS: dict[str, Method] = {
         Method(
             "ve_oracle",
             "vesac",
-            {"subgoal_source": "oracle"},
+            {"imitation_kwargs": {"subgoal_source": "oracle"}},
             "VESAC imitating the maze's oracle subgoals (paper Fig. 7): the upper bound of the planner",
         ),
         Method("ris", "ris", {}, "RIS (Chane-Sane et al., 2021) as a VESAC preset (ris.yml)"),
         Method(
             "ve_subgoal_freq2",
             "vesac",
-            {"subgoal_train_freq": 2},
+            {"planner_kwargs": {"subgoal_train_freq": 2}},
             "VESAC training pi^h on every second gradient step (subgoal_train_freq=2, VESAC's default since it was "
             "measured here; the committed ve runs train it every step)",
         ),
@@ -104,29 +104,37 @@ METHODS: dict[str, Method] = {
         Method(
             "ve_random_candidates",
             "vesac",
-            {"subgoal_candidates": "random"},
+            {"planner_kwargs": {"subgoal_candidates": "random"}},
             "VESAC with random buffer states as pi^h's only candidates (no trajectory candidates)",
         ),
         Method(
-            "ve_mean_baseline", "vesac", {"subgoal_baseline": "mean"}, "VESAC with the paper's AWR baseline d(pi^h's mean)"
+            "ve_mean_baseline",
+            "vesac",
+            {"planner_kwargs": {"subgoal_baseline": "mean"}},
+            "VESAC with the paper's AWR baseline d(pi^h's mean)",
         ),
         Method(
             "ve_softmax",
             "vesac",
-            {"subgoal_weighting": "softmax"},
+            {"planner_kwargs": {"subgoal_weighting": "softmax"}},
             "VESAC with the authors' AWR weights softmax(A / 0.1) (subgoal_weighting='softmax')",
         ),
-        Method("ve_laplace", "vesac", {"subgoal_distribution": "laplace"}, "VESAC with the authors' Laplace pi^h"),
+        Method(
+            "ve_laplace",
+            "vesac",
+            {"policy_kwargs": {"subgoal_distribution": "laplace"}},
+            "VESAC with the authors' Laplace pi^h",
+        ),
         Method(
             "ve_trajectory_only",
             "vesac",
-            {"n_subgoal_candidates": 0},
+            {"planner_kwargs": {"n_subgoal_candidates": 0}},
             "VESAC with the trajectory candidates alone, no random buffer states (issue 12's cheaper step)",
         ),
         Method(
             "ve_hindsight",
             "vesac",
-            {"subgoal_objective": "hindsight"},
+            {"planner_kwargs": {"subgoal_objective": "hindsight"}},
             "VESAC whose pi^h regresses on travelled paths' temporal midpoints (no AWR)",
         ),
         Method(
@@ -153,13 +161,13 @@ METHODS: dict[str, Method] = {
         Method(
             "ve_critic_tau02",
             "vesac",
-            {"tau": 0.02, "prior_tau": 0.005},
+            {"tau": 0.02, "imitation_kwargs": {"prior_tau": 0.005}},
             "VESAC with tau=0.02 for the target critics only (prior_tau=5e-3: the prior as slow as by default)",
         ),
         Method(
             "ve_oracle_critic_tau02",
             "vesac",
-            {"subgoal_source": "oracle", "tau": 0.02, "prior_tau": 0.005},
+            {"tau": 0.02, "imitation_kwargs": {"subgoal_source": "oracle", "prior_tau": 0.005}},
             "ve_oracle with tau=0.02 for the target critics only (prior_tau=5e-3): whether the oracle's slower start at "
             "tau=0.02 (pointmaze v3) comes from the 4x faster prior",
         ),
@@ -167,12 +175,14 @@ METHODS: dict[str, Method] = {
             "ve_v01",
             "vesac",
             {
-                "subgoal_candidates": "random",
-                "n_subgoal_candidates": 4,
-                "subgoal_batch_size": None,
-                "subgoal_train_freq": 1,
-                "subgoal_weighting": "softmax",
-                "subgoal_baseline": "mean",
+                "planner_kwargs": {
+                    "subgoal_candidates": "random",
+                    "n_subgoal_candidates": 4,
+                    "subgoal_batch_size": None,
+                    "subgoal_train_freq": 1,
+                    "subgoal_weighting": "softmax",
+                    "subgoal_baseline": "mean",
+                },
                 "n_subgoal_samples": 10,
                 "replay_buffer_kwargs": {"n_candidates": 64, "density_scored_fraction": 1.0, "density_train_freq": 8},
             },
@@ -334,8 +344,8 @@ _RATIOS = (("ve", "sac_her"), ("ve", "ris"), ("ve", "gcsl"), ("ve", "ve_oracle")
 #: Overrides of the benchmark suites (but ``smoke``): batch 128 and [128, 128] networks, to fit CPU budgets.
 CPU_SCALE: dict[str, dict[str, Any]] = {
     "all": {"batch_size": 128, "policy_kwargs": {"net_arch": [128, 128]}},
-    "vesac": {"subgoal_net_arch": [128, 128]},
-    "ris": {"subgoal_net_arch": [128, 128]},
+    "vesac": {"policy_kwargs": {"subgoal_net_arch": [128, 128]}},
+    "ris": {"policy_kwargs": {"subgoal_net_arch": [128, 128]}},
 }
 
 #: The CPU scale at the paper's tau=5e-3, which the planner suites keep (their committed cells ran with it, before the
@@ -452,7 +462,7 @@ SUITES: dict[str, Suite] = {
                     "policy_kwargs": {"net_arch": [32, 32]},
                 },
                 "vesac": {
-                    "subgoal_net_arch": [32, 32],
+                    "policy_kwargs": {"subgoal_net_arch": [32, 32]},
                     "n_subgoal_samples": 2,
                     "replay_buffer_kwargs": {"n_candidates": 8, "density_batch_size": 64, "density_warmup_updates": 5},
                 },

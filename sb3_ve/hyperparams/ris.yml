@@ -5,11 +5,12 @@
 #   achieved goal of a uniformly random buffer state: virtual_goal_selection uniform, virtual_fraction 0.4 with the
 #   default actual_fraction (0.8 - 0.4), i.e. no curriculum. sb3-ve's random goals come from *other* episodes (RIS's
 #   may come from the row's own), see the docs' Method page;
-# * subgoal candidates: one uniformly random buffer state per row (subgoal_candidates random, n_subgoal_candidates 1);
+# * subgoal candidates: one uniformly random buffer state per row (planner_kwargs subgoal_candidates random,
+#   n_subgoal_candidates 1);
 #   cost max(|V(s, sg)|, |V(sg, g)|) with V clamped to [-100, 0] (the defaults); softmax(adv / 0.1) weights over the
 #   whole batch; a Laplace pi^h with learning rate 1e-4;
 # * imitation: the reverse KL to the mixture of the 10 priors at the actor's reparameterised sample
-#   (kl_estimator reverse_mixture), alpha 0.1; no entropy term and no temperature (ent_coef 0.0).
+#   (imitation_kwargs kl_estimator reverse_mixture), alpha 0.1; no entropy term and no temperature (ent_coef 0.0).
 # * target networks: RIS's tau 5e-3 on the ant; 0.02 on the point mazes, as vesac.yml and sac.yml have there (measured
 #   for VE and SAC + HER, docs' Method page), so that every critic of a point-maze suite updates at one rate.
 # RIS's actor learning rate is 1e-4 and its critic's 1e-3; SB3's SAC (and so VESAC) has one learning rate, 1e-3 here.
@@ -28,23 +29,25 @@ sb3_ve/PointMaze-U-v0: &point-xy
   tau: 0.02                           # point mass: 4x the paper's 5e-3, measured (docs' Method page)
   ent_coef: 0.0                       # RIS: no entropy term, no temperature
   imitation_coef: 0.1                 # RIS's alpha
-  kl_estimator: reverse_mixture
   n_subgoal_samples: 10
-  subgoal_candidates: random
-  n_subgoal_candidates: 1
-  subgoal_weighting: softmax
   subgoal_temperature: 0.1
-  subgoal_baseline: mean              # RIS: advantage = cost of pi^h's mean - cost of the candidate
-  subgoal_batch_size: null            # RIS: pi^h on the whole batch
-  subgoal_train_freq: 1               # RIS: pi^h on every gradient step
-  subgoal_distribution: laplace
-  subgoal_learning_rate: !!float 1e-4
+  imitation_kwargs:
+    kl_estimator: reverse_mixture
+  planner_kwargs:
+    subgoal_candidates: random
+    n_subgoal_candidates: 1
+    subgoal_weighting: softmax
+    subgoal_baseline: mean            # RIS: advantage = cost of pi^h's mean - cost of the candidate
+    subgoal_batch_size: null          # RIS: pi^h on the whole batch
+    subgoal_train_freq: 1             # RIS: pi^h on every gradient step
   replay_buffer_class: VirtualExperienceReplayBuffer
   replay_buffer_kwargs:
     virtual_fraction: 0.4             # 40 % random buffer goals, 40 % future goals, 20 % original goals
     virtual_goal_selection: uniform   # no curriculum
   policy_kwargs:
     net_arch: [256, 256]
+    subgoal_distribution: laplace
+    subgoal_learning_rate: !!float 1e-4
   monitor_kwargs: "dict(info_keywords=('is_success',))"
 
 sb3_ve/PointMaze-S-v0: &point-xy-large

@@ -23,13 +23,13 @@ sb3_ve/PointMaze-U-v0: &point-xy
   learning_starts: 1000               # authors' code 10k; CPU budget (U episodes: 300 steps)
   gamma: 0.99
   tau: 0.02                           # point mass: 4x the paper's 5e-3, measured (docs' Method page)
-  subgoal_learning_rate: !!float 1e-4
   imitation_coef: 0.1
   replay_buffer_class: VirtualExperienceReplayBuffer
   replay_buffer_kwargs:
     virtual_fraction: 0.4             # actual:virtual = 0.5:0.5
   policy_kwargs:
     net_arch: [256, 256]
+    subgoal_learning_rate: !!float 1e-4
   monitor_kwargs: "dict(info_keywords=('is_success',))"   # success column in RL Zoo's monitor.csv (a tuple: a string)
 
 sb3_ve/PointMaze-S-v0: &point-xy-large
@@ -112,7 +112,6 @@ sb3_ve/PixelPush-v0:
   learning_starts: 500                # 10 episodes of 50 steps
   gamma: 0.99
   tau: 0.005
-  subgoal_learning_rate: !!float 1e-4
   imitation_coef: 0.1
   n_subgoal_samples: 4                # kept for PixelPush (VESAC's default: 2); App. G: 10
   replay_buffer_class: VirtualExperienceReplayBuffer
@@ -120,5 +119,6 @@ sb3_ve/PixelPush-v0:
     virtual_fraction: 0.4             # relabels goal images and paired goal states together
   policy_kwargs:
     net_arch: [128, 128]              # CPU: paper [256, 256]
-  subgoal_net_arch: [128, 128]        # CPU: paper [256, 256]
+    subgoal_net_arch: [128, 128]      # CPU: paper [256, 256]
+    subgoal_learning_rate: !!float 1e-4
   monitor_kwargs: "dict(info_keywords=('is_success',))"

@@ -236,6 +236,8 @@ class VESACPolicy(SACPolicy):
                 f"GoalConditionedExtractor, whose goal part can be swapped for a subgoal), got {features_extractor_class}. "
                 "Leave features_extractor_class unset to get VectorGoalExtractor or ImageGoalExtractor."
             )
+        if n_subgoals < 1:
+            raise ValueError(f"n_subgoals (k, subgoals per sequence) must be >= 1, got {n_subgoals}.")
         self.n_subgoals = n_subgoals
         self.subgoal_net_arch = [256, 256] if subgoal_net_arch is None else subgoal_net_arch
         self.subgoal_learning_rate = subgoal_learning_rate
