@@ -73,8 +73,8 @@ def planner_errors(model: VESAC, env_id: str, n_states: int, n_candidates: int, 
         task = model.policy.represent(obs_tensor)
         planned = model.subgoal_net(task)[0][:, 0].cpu().numpy()  # pi^h's mean (policy.plan, on this task)
         candidates = th.as_tensor(oracle.state_at(candidate_xy), dtype=th.float32, device=model.device)[:, :, None]
-        learned = model.subgoal_cost(task, candidates).cpu().numpy()  # (n, R)
-        direct = model.distance(task).cpu().numpy()
+        learned = model.planner.subgoal_cost(task, candidates).cpu().numpy()  # (n, R)
+        direct = model.planner.distance(task).cpu().numpy()
     start_cells, goal_cells = grid.free_cell_index(start_xy), grid.free_cell_index(goal_xy)
     candidate_cells = grid.free_cell_index(candidate_xy)
     to_candidate = grid.distances[start_cells[:, None], candidate_cells]

@@ -47,23 +47,25 @@ gym.register_envs(gymnasium_robotics)
 CONFIGS: dict[str, dict[str, Any]] = {
     "defaults": {},
     "v0.1": {
-        "subgoal_candidates": "random",
-        "n_subgoal_candidates": 4,
-        "subgoal_batch_size": None,
-        "subgoal_train_freq": 1,
+        "planner_kwargs": {
+            "subgoal_candidates": "random",
+            "n_subgoal_candidates": 4,
+            "subgoal_batch_size": None,
+            "subgoal_train_freq": 1,
+            "subgoal_weighting": "softmax",
+            "subgoal_baseline": "mean",
+        },
         "n_subgoal_samples": 10,
-        "subgoal_weighting": "softmax",
-        "subgoal_baseline": "mean",
         "replay_buffer_kwargs": {"n_candidates": 64, "density_scored_fraction": 1.0, "density_train_freq": 8},
     },
-    "full_batch_subgoals": {"subgoal_batch_size": None},
+    "full_batch_subgoals": {"planner_kwargs": {"subgoal_batch_size": None}},
     "10_kl_samples": {"n_subgoal_samples": 10},
-    "0_random_candidates": {"n_subgoal_candidates": 0},
+    "0_random_candidates": {"planner_kwargs": {"n_subgoal_candidates": 0}},
     "64_density_candidates": {"replay_buffer_kwargs": {"n_candidates": 64}},
     "every_virtual_row_scored": {"replay_buffer_kwargs": {"density_scored_fraction": 1.0}},
-    "hindsight_objective": {"subgoal_objective": "hindsight"},
-    "pi_h_every_step": {"subgoal_train_freq": 1},
-    "2_random_candidates": {"n_subgoal_candidates": 2},
+    "hindsight_objective": {"planner_kwargs": {"subgoal_objective": "hindsight"}},
+    "pi_h_every_step": {"planner_kwargs": {"subgoal_train_freq": 1}},
+    "2_random_candidates": {"planner_kwargs": {"n_subgoal_candidates": 2}},
     "n_step5": {"n_steps": 5},
 }
 
@@ -100,8 +102,7 @@ def build_vesac(config: dict[str, Any], batch_size: int, fill: int, net_arch: li
         batch_size=batch_size,
         learning_starts=fill,
         replay_buffer_kwargs=buffer_kwargs,
-        policy_kwargs=dict(net_arch=net_arch),
-        subgoal_net_arch=net_arch,
+        policy_kwargs=dict(net_arch=net_arch, subgoal_net_arch=net_arch),
         seed=0,
         device=device,
         **kwargs,
@@ -143,10 +144,9 @@ def main() -> None:
             pieces: dict[str, float] = defaultdict(float)
             buffer = ve.replay_buffer
             buffer.sample_with_sources = timed(pieces, "sample", buffer.sample_with_sources)  # type: ignore[method-assign]
-            ve._subgoal_loss = timed(pieces, "subgoal_net", ve._subgoal_loss)  # type: ignore[method-assign]
-            ve._kl_subgoals = timed(pieces, "kl_term", ve._kl_subgoals)  # type: ignore[method-assign]
-            ve._imitation_kl = timed(pieces, "kl_term", ve._imitation_kl)  # type: ignore[method-assign]
-            ve._reverse_mixture_kl = timed(pieces, "kl_term", ve._reverse_mixture_kl)  # type: ignore[method-assign]
+            ve.planner.loss = timed(pieces, "subgoal_net", ve.planner.loss)  # type: ignore[method-assign]
+            ve.imitation.subgoals = timed(pieces, "kl_term", ve.imitation.subgoals)  # type: ignore[method-assign]
+            ve.imitation.kl = timed(pieces, "kl_term", ve.imitation.kl)  # type: ignore[method-assign]
             models[name], parts[name] = ve, pieces
         for model in models.values():
             model.train(gradient_steps=3, batch_size=batch_size)  # warm-up

@@ -3,9 +3,11 @@
 The paper's three parts, one place each:
 
 * virtual goals and the task-density curriculum: :mod:`sb3_ve.buffers` and :mod:`sb3_ve.density`;
-* self-supervised subgoal planning: :class:`sb3_ve.vesac.policies.SubgoalNetwork` and
-  ``VESAC._subgoal_loss`` in :mod:`sb3_ve.vesac.vesac`;
-* subgoal-conditioned imitation: ``VESAC._imitation_kl`` in :mod:`sb3_ve.vesac.vesac`.
+* self-supervised subgoal planning: :class:`sb3_ve.vesac.policies.SubgoalNetwork` and its training,
+  :mod:`sb3_ve.vesac.planner`;
+* subgoal-conditioned imitation: :mod:`sb3_ve.vesac.imitation`;
+
+both put together, one gradient step at a time, by :meth:`sb3_ve.VESAC.train` (:mod:`sb3_ve.vesac.vesac`).
 
 Baseline of the paper: :class:`sb3_ve.GCSL` (goal-conditioned supervised learning), in :mod:`sb3_ve.gcsl`.
 """

@@ -307,13 +307,17 @@ def test_a_setting_named_since_a_run_was_made_matches_the_value_it_had(tmp_path)
 
     suite = get_suite("pointmaze")
     spec = next(s for s in build_matrix(suite, methods=["ris"], envs=["sb3_ve/PointMaze-U-v0"]) if s.seed == 0)
-    assert spec.hyperparams["subgoal_train_freq"] == SETTINGS_ADDED_LATER["subgoal_train_freq"] == 1
+    assert spec.hyperparams["planner_kwargs"]["subgoal_train_freq"] == SETTINGS_ADDED_LATER["subgoal_train_freq"] == 1
     old = dataclasses.asdict(spec)
-    old["hyperparams"] = {key: value for key, value in old["hyperparams"].items() if key != "subgoal_train_freq"}
+    # recorded in sb3-ve 0.1's spelling: the planner's switches as flat VESAC arguments, pi^h's beside policy_kwargs
+    planner = {key: value for key, value in old["hyperparams"].pop("planner_kwargs").items() if key != "subgoal_train_freq"}
+    policy_kwargs = old["hyperparams"]["policy_kwargs"]
+    old["hyperparams"].update(planner, subgoal_net_arch=policy_kwargs.pop("subgoal_net_arch"))
     run = tmp_path / spec.key
     run.mkdir(parents=True)
     (run / "result.json").write_text(json.dumps({"spec": old}, default=str))
     assert check_finished_run(tmp_path, spec)
-    changed = dataclasses.replace(spec, hyperparams={**spec.hyperparams, "subgoal_train_freq": 2})
+    planner = {**spec.hyperparams["planner_kwargs"], "subgoal_train_freq": 2}
+    changed = dataclasses.replace(spec, hyperparams={**spec.hyperparams, "planner_kwargs": planner})
     with pytest.raises(ValueError, match=r"subgoal_train_freq: 1 there, 2 now"):
         check_finished_run(tmp_path, changed)

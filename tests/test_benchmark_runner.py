@@ -60,7 +60,13 @@ def test_suites_build_their_matrices():
     # The CPU scale of the benchmark suites: batch 128, [128, 128] networks for actor, critic and pi^h.
     assert all(spec.hyperparams["batch_size"] == 128 for spec in specs.values())
     assert all(spec.hyperparams["policy_kwargs"]["net_arch"] == [128, 128] for spec in specs.values())
-    assert specs["ve"].hyperparams["subgoal_net_arch"] == [128, 128] and "subgoal_net_arch" not in specs["sac_her"].hyperparams
+    # policy_kwargs merge key by key: the suite's net_arch, its subgoal_net_arch for VESAC and vesac.yml's pi^h rate
+    assert specs["ve"].hyperparams["policy_kwargs"] == {
+        "net_arch": [128, 128],
+        "subgoal_net_arch": [128, 128],
+        "subgoal_learning_rate": 1e-4,
+    }
+    assert "subgoal_net_arch" not in specs["sac_her"].hyperparams["policy_kwargs"]
     antmaze = build_matrix(get_suite("antmaze-u"), seeds=[0])
     assert antmaze[0].eval_freq == 25_000
     assert all(
@@ -72,7 +78,8 @@ def test_suites_build_their_matrices():
     assert build_matrix(custom)[0].eval_freq == 50
     smoke = build_matrix(get_suite("smoke"), timesteps=123)
     assert {spec.timesteps for spec in smoke} == {123} and all(s.hyperparams["n_timesteps"] == 123 for s in smoke)
-    assert all(spec.hyperparams["policy_kwargs"] == {"net_arch": [32, 32]} for spec in smoke)
+    assert all(spec.hyperparams["policy_kwargs"]["net_arch"] == [32, 32] for spec in smoke)
+    assert all(spec.hyperparams["policy_kwargs"]["subgoal_net_arch"] == [32, 32] for spec in smoke if spec.algo == "vesac")
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
 
 
@@ -113,10 +120,13 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
         _assert_differs_only_in(specs[method], specs[plain], "tau")
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
     # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
-    assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005
+    critic_tau02 = specs["ve_critic_tau02"].hyperparams
+    assert critic_tau02["tau"] == 0.02 and critic_tau02["imitation_kwargs"] == {"prior_tau": 0.005}
     # ve_oracle_critic_tau02: ve_critic_tau02's rates with ve_oracle's subgoals (is the oracle's slow start the prior's?)
-    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_critic_tau02"], "subgoal_source")
-    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_oracle"], "tau", "prior_tau")
+    assert specs["ve_oracle_critic_tau02"].hyperparams["imitation_kwargs"] == {"subgoal_source": "oracle", "prior_tau": 0.005}
+    assert specs["ve_oracle"].hyperparams["imitation_kwargs"] == {"subgoal_source": "oracle"}
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_critic_tau02"], "imitation_kwargs")
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_oracle"], "tau", "imitation_kwargs")
     # planner-s measures the same pair on S, next to ve (the paper's tau) and ve_v01
     s_specs = {spec.method: spec for spec in build_matrix(get_suite("planner-s"), seeds=[0])}
     assert set(s_specs) == {"ve", "ve_v01", "ve_tau02", "sac_her_tau02"}
@@ -149,7 +159,7 @@ def test_pointmaze_suite_has_the_issue_budgets():
     extra = {
         spec.method: spec for spec in build_matrix(suite, ["ve_n_step5", "sac_her_n_step5", "ve_subgoal_freq2"], [U_MAZE], [0])
     }
-    assert extra["ve_subgoal_freq2"].hyperparams["subgoal_train_freq"] == 2
+    assert extra["ve_subgoal_freq2"].hyperparams["planner_kwargs"] == {"subgoal_train_freq": 2}
     ve_n = extra["ve_n_step5"].hyperparams
     assert ve_n["replay_buffer_kwargs"]["n_steps"] == 5 and ve_n["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
     sac_n = extra["sac_her_n_step5"].hyperparams

@@ -44,7 +44,7 @@ TINY = [
 ]
 TINY_HYPERPARAMS = ["batch_size:32", "learning_starts:150", "buffer_size:5000", "policy_kwargs:dict(net_arch=[32, 32])"]
 VESAC_HYPERPARAMS = [
-    "subgoal_net_arch:[32, 32]",
+    "policy_kwargs:dict(net_arch=[32, 32], subgoal_net_arch=[32, 32])",  # replaces TINY_HYPERPARAMS' policy_kwargs
     "n_subgoal_samples:2",
     "replay_buffer_kwargs:dict(n_candidates=8, density_batch_size=64, density_warmup_updates=5)",
 ]
@@ -126,7 +126,7 @@ def test_hyperparameter_files(algo, algo_class, buffer_class):
         assert (entry["learning_rate"], entry["gamma"], entry["tau"], entry["buffer_size"]) == (1e-3, 0.99, tau, 1_000_000)
         assert entry["policy_kwargs"]["net_arch"] == [256, 256]
         if algo == "vesac":
-            assert (entry["subgoal_learning_rate"], entry["imitation_coef"]) == (1e-4, 0.1)
+            assert (entry["policy_kwargs"]["subgoal_learning_rate"], entry["imitation_coef"]) == (1e-4, 0.1)
             assert entry["replay_buffer_kwargs"]["virtual_fraction"] == 0.4
             assert entry["replay_buffer_kwargs"].get("task_feature_indices") == ([0, 1] if "FullState" in env_id else None)
     # every batch size below the paper's says so beside the value

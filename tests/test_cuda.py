@@ -45,8 +45,7 @@ def model() -> VESAC:
         batch_size=32,
         learning_starts=100,
         buffer_size=2_000,
-        policy_kwargs=dict(net_arch=[32, 32]),
-        subgoal_net_arch=[32, 32],
+        policy_kwargs=dict(net_arch=[32, 32], subgoal_net_arch=[32, 32]),
         n_subgoal_samples=2,
         device=DEVICE,
         seed=0,
@@ -81,7 +80,7 @@ def test_density_flow_on_the_buffer_device(model):
 def test_subgoal_candidates_and_gradient_steps_on_the_device(model):
     """pi^h plans on the device, the candidate states are on it, and gradient steps run there."""
     device = th.device(DEVICE).type
-    candidates = model._buffer_states(12)
+    candidates = model.planner.buffer_states(model.replay_buffer, 12, None)
     assert candidates.shape[0] == 12 and _device_type(candidates) == device
     obs = _env().reset(seed=0)[0]
     obs_tensor, _ = model.policy.obs_to_tensor(obs)

@@ -187,10 +187,10 @@ def test_latent_subgoals_share_the_vector_code_path():
     assert mean.shape == (8, 1, 8)
     # a latent subgoal is its own goal representation; V(s, sg) is one batched pass
     th.testing.assert_close(model.policy.goal_of_state(mean), mean)
-    costs = model.subgoal_cost(task, mean.detach()[:, None])
+    costs = model.planner.subgoal_cost(task, mean.detach()[:, None])
     assert costs.shape == (8, 1) and th.isfinite(costs).all() and (costs >= 0).all()
     with pytest.raises(ValueError, match="oracle"):
-        small_pixel_vesac(subgoal_source="oracle", subgoal_oracle=lambda o, g: g)
+        small_pixel_vesac(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=lambda o, g: g))
 
 
 def test_random_shift_augmentation():

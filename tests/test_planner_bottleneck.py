@@ -28,8 +28,7 @@ def saved_model(tmp_path_factory) -> Path:
     model = VESAC(
         "MultiInputPolicy",
         "sb3_ve/PointMaze-U-v0",
-        policy_kwargs=dict(net_arch=[16, 16]),
-        subgoal_net_arch=[16, 16],
+        policy_kwargs=dict(net_arch=[16, 16], subgoal_net_arch=[16, 16]),
         learning_starts=1000,
         seed=0,
     )

@@ -112,8 +112,7 @@ def saved_vesac(tmp_path_factory):
         batch_size=32,
         learning_starts=100,
         buffer_size=2_000,
-        policy_kwargs=dict(net_arch=[16, 16]),
-        subgoal_net_arch=[16, 16],
+        policy_kwargs=dict(net_arch=[16, 16], subgoal_net_arch=[16, 16]),
         n_subgoal_samples=2,
         seed=0,
     )

@@ -28,18 +28,21 @@ ZOO_KEYS = {"n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "normalize"
 RIS_SETTINGS = {
     "ent_coef": 0.0,
     "imitation_coef": 0.1,
-    "kl_estimator": "reverse_mixture",
     "n_subgoal_samples": 10,
-    "subgoal_candidates": "random",
-    "n_subgoal_candidates": 1,
-    "subgoal_weighting": "softmax",
     "subgoal_temperature": 0.1,
-    "subgoal_baseline": "mean",  # set in ris.yml, not inherited from VESAC's defaults (which may change)
-    "subgoal_batch_size": None,
-    "subgoal_distribution": "laplace",
-    "subgoal_learning_rate": 1e-4,
     "gamma": 0.99,
+    "imitation_kwargs": {"kl_estimator": "reverse_mixture"},
+    "planner_kwargs": {
+        "subgoal_candidates": "random",
+        "n_subgoal_candidates": 1,
+        "subgoal_weighting": "softmax",
+        "subgoal_baseline": "mean",  # set in ris.yml, not inherited from VESAC's defaults (which may change)
+        "subgoal_batch_size": None,
+        "subgoal_train_freq": 1,
+    },
 }
+#: RIS's pi^h, as VESACPolicy arguments (policy_kwargs)
+RIS_POLICY = {"subgoal_distribution": "laplace", "subgoal_learning_rate": 1e-4}
 
 
 def _entries() -> dict:
@@ -58,6 +61,7 @@ def test_ris_file_holds_ris_settings_for_valid_vesac_arguments():
         assert env_id in gym.registry and env_id in vesac_ids, env_id
         assert set(entry) - ZOO_KEYS <= constructor, (env_id, set(entry) - ZOO_KEYS - constructor)
         assert {key: entry[key] for key in RIS_SETTINGS} == RIS_SETTINGS, env_id
+        assert {key: entry["policy_kwargs"][key] for key in RIS_POLICY} == RIS_POLICY, env_id
         # RIS's tau, but on the point mazes the 0.02 of vesac.yml and sac.yml there (one rate for every critic)
         assert entry["tau"] == (0.02 if "PointMaze" in env_id else 0.005), env_id
         assert entry["replay_buffer_class"] == "VirtualExperienceReplayBuffer"
@@ -103,13 +107,11 @@ def test_algo_ris_trains_through_rl_zoo(tmp_path):
         "batch_size:32",
         "learning_starts:150",
         "buffer_size:5000",
-        "policy_kwargs:dict(net_arch=[32, 32])",
-        "subgoal_net_arch:[32, 32]",
-    ]
+    ]  # ris.yml's networks: a --hyperparams policy_kwargs would replace its whole dict, Laplace pi^h included
     process = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
     assert process.returncode == 0, process.stdout[-3000:] + process.stderr[-3000:]
     run = tmp_path / "ris" / "sb3_ve-PointMaze-U-v0_1"
     model = VESAC.load(run / "sb3_ve-PointMaze-U-v0.zip")
-    assert model.kl_estimator == "reverse_mixture" and model.subgoal_candidates == "random"
+    assert model.imitation_config.kl_estimator == "reverse_mixture" and model.planner_config.subgoal_candidates == "random"
     assert model.subgoal_net.distribution_name == "laplace" and float(model.ent_coef_tensor) == 0.0
     assert (run / "evaluations.csv").is_file()

@@ -8,7 +8,7 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
     import sb3_ve.envs  # noqa: F401  (registers the ids)
 
     env = gym.make("sb3_ve/AntMaze-U-FullState-v0")
-    oracle = env.unwrapped.oracle_subgoal  # VESAC(subgoal_source="oracle", subgoal_oracle=oracle)
+    oracle = env.unwrapped.oracle_subgoal  # VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=oracle))
 
 * :mod:`sb3_ve.envs.maze_grid`: the U, S, W and Π maps, BFS distances, hardest tasks, U-maze sides,
   oracle-subgoal midpoints;

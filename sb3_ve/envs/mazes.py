@@ -17,7 +17,7 @@ The paper's navigation tasks (§5.1, Fig. 3, App. F.3) on gymnasium-robotics' ma
   and ``desired_goal = [gx, gy, nominal observation at (gx, gy)]`` (see :class:`MazeOracle`).
   Success, reward and termination use the xy distance (the first two goal dims) only.
 * **oracle subgoals** (paper Fig. 7 right, App. D.1): :meth:`oracle_subgoal`, with the signature of
-  ``VESAC(subgoal_oracle=...)``.
+  ``VESAC(imitation_kwargs=dict(subgoal_oracle=...))``.
 
 These envs keep gymnasium-robotics' sparse reward (1 at the goal, i.e. xy distance <= 0.45, else 0)
 and ``continuing_task`` semantics; the registered ids (:mod:`sb3_ve.envs.registration`) add
@@ -64,7 +64,7 @@ class MazeOracle:
     (the subgoal format of :class:`~sb3_ve.vesac.VESAC`) it is the agent at that xy in its nominal
     pose (:meth:`goal_observation`): ``[goal_observation(xy), goal_state(xy)]``.
 
-    Instances are callables with the signature of ``VESAC(subgoal_oracle=...)``; get one from an env
+    Instances are callables with the signature of ``VESAC(imitation_kwargs=dict(subgoal_oracle=...))``; get one from an env
     (``env.unwrapped.oracle``, or its method ``env.unwrapped.oracle_subgoal``) or from
     :func:`make_maze_oracle`.
 
@@ -123,7 +123,7 @@ class MazeOracle:
 
     def __call__(self, observations: dict[str, np.ndarray], desired_goal: np.ndarray) -> np.ndarray:
         """
-        Oracle subgoal states, one per row, for ``VESAC(subgoal_source="oracle", subgoal_oracle=...)``.
+        Oracle subgoal states, one per row, for ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=...))``.
 
         :param observations: dict with (at least) ``achieved_goal`` of shape (batch, goal_dim)
         :param desired_goal: goals, shape (batch, goal_dim)
@@ -336,7 +336,7 @@ class _MazeVEMixin:
     # ------------------------------------------------------------------ oracle
     def oracle_subgoal(self, observations: dict[str, np.ndarray], desired_goal: np.ndarray) -> np.ndarray:
         """
-        Oracle subgoal states for ``VESAC(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal)``.
+        Oracle subgoal states for ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal))``.
 
         :param observations: dict with ``achieved_goal`` of shape (batch, goal_dim)
         :param desired_goal: goals, shape (batch, goal_dim)

@@ -478,9 +478,10 @@ class VESAC(SAC):
                 subgoal_loss, subgoal_stats = self.planner.loss(
                     task, subgoal_mean, subgoal_log_std, sources, self.replay_buffer, self._vec_normalize_env
                 )
-                self.subgoal_net.optimizer.zero_grad()
-                subgoal_loss.backward()
-                self.subgoal_net.optimizer.step()
+                if subgoal_loss.requires_grad:  # a hindsight loss without any actual row has nothing to train on
+                    self.subgoal_net.optimizer.zero_grad()
+                    subgoal_loss.backward()
+                    self.subgoal_net.optimizer.step()
                 logs["subgoal_loss"].append(subgoal_loss.item())
                 for key, value in subgoal_stats.items():
                     logs[f"subgoal_{key}"].append(value)
