@@ -336,7 +336,8 @@ class _MazeVEMixin:
     # ------------------------------------------------------------------ oracle
     def oracle_subgoal(self, observations: dict[str, np.ndarray], desired_goal: np.ndarray) -> np.ndarray:
         """
-        Oracle subgoal states for ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal))``.
+        Oracle subgoal states for
+        ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal))``.
 
         :param observations: dict with ``achieved_goal`` of shape (batch, goal_dim)
         :param desired_goal: goals, shape (batch, goal_dim)
