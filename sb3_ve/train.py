@@ -18,6 +18,11 @@ Defaults that differ from ``rl_zoo3.train`` (each is used only when the option i
   is not needed (``--help`` says so beside it, and beside the other options listed here);
 * ``--eval-freq -1``: RL Zoo's mean-reward ``EvalCallback`` is off; the goal evaluation below replaces it.
 
+Before anything is created, the hyperparameter names are checked against the algorithm's constructor
+and RL Zoo's own keys (:func:`~sb3_ve.zoo_checks.check_hyperparameters`): a wrong name stops the
+command with exit code 2, the nearest valid names and where the name came from. A set-up that fails
+later removes the run folder it created (:func:`~sb3_ve.zoo_checks.removed_on_failure`).
+
 Everything goes into RL Zoo's run directory ``<log-folder>/<algo>/<env>_<id>/``: the model
 (``<env>.zip``), ``<env>/config.yml``, ``args.yml`` and ``command.txt``, the VecNormalize statistics
 (``<env>/vecnormalize.pkl``) if any, ``replay_buffer.pkl`` with ``--save-replay-buffer``, RL Zoo's
@@ -38,7 +43,15 @@ from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES
 from sb3_ve.utils import extra_install_hint
 
 with extra_install_hint("sb3_ve.train (python -m sb3_ve.train)"):  # rl_zoo3: the zoo extra
-    from sb3_ve.zoo import GoalEvalConfig, default_hyperparams_file, patched_zoo, swapped_argv, with_defaults
+    from sb3_ve.zoo import (
+        GoalEvalConfig,
+        default_hyperparams_file,
+        patched_zoo,
+        register_zoo,
+        swapped_argv,
+        with_defaults,
+    )
+    from sb3_ve.zoo_checks import HyperparameterError
 
 DEFAULT_ALGO = "vesac"
 DEFAULT_ENV = "sb3_ve/PointMaze-U-v0"
@@ -159,6 +172,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         parser.print_help()
         print()
         zoo_help = io.StringIO()
+        register_zoo()  # RL Zoo builds --algo's choices from its algorithm table: vesac, ris and gcsl among them
         with contextlib.redirect_stdout(zoo_help), swapped_argv(["--help"], parser.prog):
             try:
                 rl_zoo3.train.train()  # prints RL Zoo's help and exits
@@ -183,7 +197,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         if n < 1:
             parser.error(f"--goal-eval-*-episodes must be >= 1, got {n} for {task!r}")
     with patched_zoo(goal_eval), swapped_argv(zoo_arguments(rest, progress_bar=not ours.no_progress_bar), parser.prog):
-        rl_zoo3.train.train()
+        try:
+            rl_zoo3.train.train()
+        except HyperparameterError as error:  # raised before the run folder exists: a usage error, no traceback
+            print(f"{parser.prog}: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
 
 
 if __name__ == "__main__":

@@ -122,3 +122,53 @@ sb3_ve/PixelPush-v0:
     subgoal_net_arch: [128, 128]      # CPU: paper [256, 256]
     subgoal_learning_rate: !!float 1e-4
   monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+# ---------------------------------------------------------------- PointMaze -v1 (5 simulation steps per env step)
+# The -v0 entries' values, so that gamma, tau, networks and batch stay identical across methods: U and the
+# constrained U take U's, the other mazes (Large and Giant and their stitching split too) those of S, W and Pi.
+sb3_ve/PointMaze-U-v1: *point-xy
+sb3_ve/PointMaze-S-v1: *point-xy-large
+sb3_ve/PointMaze-W-v1: *point-xy-large
+sb3_ve/PointMaze-Pi-v1: *point-xy-large
+sb3_ve/PointMaze-Large-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-v1: *point-xy-large
+sb3_ve/PointMaze-U-Constrained-v1: *point-xy
+sb3_ve/PointMaze-Large-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-Giant-Stitch-v1: *point-xy-large
+sb3_ve/PointMaze-U-FullState-v1: *point-full
+sb3_ve/PointMaze-S-FullState-v1: *point-full-large
+sb3_ve/PointMaze-W-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Pi-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Large-FullState-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-v1: *point-full-large
+sb3_ve/PointMaze-U-FullState-Constrained-v1: *point-full
+sb3_ve/PointMaze-Large-FullState-Stitch-v1: *point-full-large
+sb3_ve/PointMaze-Giant-FullState-Stitch-v1: *point-full-large
+
+# ---------------------------------------------------------------- the authors' Ant mazes (multiworld / LEAP, 600-step episodes)
+# sb3_ve/AntULong (U), AntFbMed (S), AntMazeMed (Pi), AntFgMed (W): full-state goals (the authors', density over the
+# goals' xy), -XY: xy goals. The settings of the AntMaze entries above; budgets at the paper's Fig. 12 checkpoints.
+sb3_ve/AntULong-v0: &mw-ant-full
+  <<: *ant-full
+  n_timesteps: !!float 1.5e5          # paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 2e5            # paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 3e5            # paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-v0:
+  <<: *mw-ant-full
+  n_timesteps: !!float 5e5            # paper: W checkpoint of Fig. 12
+sb3_ve/AntULong-XY-v0: &mw-ant-xy
+  <<: *ant-xy
+  n_timesteps: !!float 1.5e5          # paper: U checkpoint of Fig. 12
+sb3_ve/AntFbMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 2e5            # paper: S checkpoint of Fig. 12
+sb3_ve/AntMazeMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 3e5            # paper: Pi checkpoint of Fig. 12
+sb3_ve/AntFgMed-XY-v0:
+  <<: *mw-ant-xy
+  n_timesteps: !!float 5e5            # paper: W checkpoint of Fig. 12
