@@ -1,7 +1,7 @@
 """
 The subgoal planner of VESAC (paper §4.2, Eq. 6-8, App. C): pi^h(s, g) trained AWR-style toward low-cost candidates.
 
-* the cost of a subgoal sequence: d(s, {sg}_k, g) = || [|V(s, sg_1)|, ..., |V(sg_k, g)|] ||_p (Eq. 6-7),
+* the cost of a subgoal sequence: ``d(s, {sg}_k, g) = || [|V(s, sg_1)|, ..., |V(sg_k, g)|] ||_p`` (Eq. 6-7),
   :meth:`SubgoalPlanner.distance`, :meth:`SubgoalPlanner.sequence_cost`, :meth:`SubgoalPlanner.subgoal_cost`;
 * the AWR targets: candidate subgoal sequences from the buffer (Alg. 1 line 7), :meth:`SubgoalPlanner.candidates`;
 * the loss of pi^h: the advantage-weighted log-likelihood of the cheapest candidate (Eq. 8),
