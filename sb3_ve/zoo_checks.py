@@ -95,8 +95,9 @@ def check_hyperparameters(
     Check the names of a hyperparameter entry before RL Zoo uses it.
 
     Valid names are the arguments of ``algo_class``'s constructor and :data:`ZOO_KEYS`. A constructor that
-    takes ``**kwargs`` rules itself on the names it does not list (they are passed on, and it raises its
-    own error for a name it does not take, e.g. a name removed from sb3-ve's algorithms). The keys of
+    takes ``**kwargs`` rules itself on the names it does not list (they are passed on), unless it only refuses
+    them and says why with a ``removed_argument_message(name, value)`` (VESAC: its sb3-ve 0.1 arguments, each
+    reported with its new spelling). The keys of
     ``replay_buffer_kwargs`` are checked by :func:`check_replay_buffer_kwargs`, once RL Zoo has evaluated
     ``replay_buffer_class``.
 
@@ -107,6 +108,9 @@ def check_hyperparameters(
     :raises HyperparameterError: for every name that fails, one line each
     """
     arguments, required, takes_kwargs = constructor_arguments(algo_class)
+    # a constructor whose **kwargs only refuses names (VESAC's sb3-ve 0.1 arguments) explains each refusal
+    refusal = getattr(algo_class, "removed_argument_message", None)
+    takes_kwargs = takes_kwargs and refusal is None
     valid = sorted((set(arguments) - set(_INTERNAL_ARGUMENTS) - set(ZOO_SET_ARGUMENTS)) | set(ZOO_KEYS))
     where = f"--algo {algo} ({_class_path(algo_class)})"
     problems = []
@@ -116,6 +120,8 @@ def check_hyperparameters(
                 f"{name!r} (from {source(name)}) is set by the command-line option {ZOO_SET_ARGUMENTS[name]}, "
                 f"not by a hyperparameter: remove it from {source(name)} and pass {ZOO_SET_ARGUMENTS[name]}."
             )
+        elif refusal is not None and refusal(name, hyperparams[name]) is not None:
+            problems.append(f"{refusal(name, hyperparams[name])} (from {source(name)})")
         elif name not in valid and name not in arguments and not takes_kwargs:
             problems.append(f"unknown hyperparameter {name!r} (from {source(name)}) for {where}: {_suggestion(name, valid)}")
     for name in required:

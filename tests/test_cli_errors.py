@@ -54,8 +54,18 @@ def test_typo_on_the_command_line_fails_before_any_folder_exists(tmp_path):
     )
     assert process.returncode == 2, process.stderr[-3000:]
     assert "unknown hyperparameter 'imitaton_coef' (from --hyperparams)" in process.stderr
-    assert "did you mean 'imitation_coef'?" in process.stderr
+    assert "did you mean 'imitation_coef'" in process.stderr  # (or 'imitation_kwargs')
     assert "Traceback" not in process.stderr
+    assert not logs.exists()
+
+
+def test_a_moved_vesac_argument_names_its_new_place_before_any_folder_exists(tmp_path, capsys):
+    """sb3-ve 0.1's flat VESAC arguments (here pi^h's network) fail in the checks with the new spelling."""
+    logs = tmp_path / "logs"
+    code, err = _train(capsys, logs, "--hyperparams", "subgoal_net_arch:[32, 32]", "prior:'target'")
+    assert code == 2
+    assert "VESAC(subgoal_net_arch=...) was removed in sb3-ve 0.2: pass policy_kwargs=dict(subgoal_net_arch=[32, 32])" in err
+    assert "VESAC(prior=...) was removed in sb3-ve 0.2" in err and "(from --hyperparams)" in err
     assert not logs.exists()
 
 

@@ -79,14 +79,24 @@ def nest_moved_parameters(hyperparams: Mapping[str, Any]) -> dict[str, Any]:
     return nested
 
 
+def removed_argument_message(name: str, value: Any) -> str | None:
+    """
+    Why VESAC refuses ``name=value``, naming its new spelling, if it is one of sb3-ve 0.1's moved or removed
+    arguments (:data:`MOVED_PARAMETERS`, :data:`REMOVED_PARAMETERS`); None for any other name.
+    """
+    if name in MOVED_PARAMETERS:
+        return f"VESAC({name}=...) was removed in sb3-ve 0.2: pass {MOVED_PARAMETERS[name]}=dict({name}={value!r})."
+    if name in REMOVED_PARAMETERS:
+        return f"VESAC({name}=...) was removed in sb3-ve 0.2: {REMOVED_PARAMETERS[name]}."
+    return None
+
+
 def _check_removed_parameters(removed: Mapping[str, Any], valid: Iterable[str]) -> None:
     """Refuse keyword arguments VESAC does not take, naming the new spelling of a moved one, else the nearest name."""
     for name, value in removed.items():
-        if name in MOVED_PARAMETERS:
-            target = MOVED_PARAMETERS[name]
-            raise TypeError(f"VESAC({name}=...) was removed in sb3-ve 0.2: pass {target}=dict({name}={value!r}).")
-        if name in REMOVED_PARAMETERS:
-            raise TypeError(f"VESAC({name}=...) was removed in sb3-ve 0.2: {REMOVED_PARAMETERS[name]}.")
+        message = removed_argument_message(name, value)
+        if message is not None:
+            raise TypeError(message)
         close = difflib.get_close_matches(name, [key for key in valid if key not in ("self", "removed")], n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise TypeError(f"VESAC got an unexpected keyword argument {name!r}.{hint}")
@@ -217,6 +227,8 @@ class VESAC(SAC):
         "MlpPolicy": MlpPolicy,
         "MultiInputPolicy": MultiInputPolicy,
     }
+    #: the constructor's ``**removed`` only refuses names: this explains each (RL Zoo's checks read it)
+    removed_argument_message = staticmethod(removed_argument_message)
     policy: VESACPolicy
     replay_buffer: VirtualExperienceReplayBuffer  # type: ignore[assignment]
     subgoal_net: SubgoalNetwork
