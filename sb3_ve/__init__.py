@@ -11,7 +11,8 @@ Baseline of the paper: :class:`sb3_ve.GCSL` (goal-conditioned supervised learnin
 """
 
 from sb3_ve import envs  # noqa: F401  (registers the sb3_ve/... gymnasium ids)
-from sb3_ve.buffers import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
+from sb3_ve.buffers import VirtualExperienceReplayBuffer
+from sb3_ve.callbacks import VirtualExperienceLoggerCallback
 from sb3_ve.density import TaskDensityModel
 from sb3_ve.gcsl import GCSL
 from sb3_ve.version import __version__

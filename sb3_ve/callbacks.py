@@ -28,6 +28,9 @@ into ``log_path``.
 
 The evaluation envs come from the training id (:func:`goal_eval_env_ids`): the registered
 ``-Hardest-v0`` / ``-CrossSide-v0`` ids of :mod:`sb3_ve.envs.registration`.
+
+:class:`VirtualExperienceLoggerCallback` logs the curriculum statistics of a
+:class:`~sb3_ve.buffers.VirtualExperienceReplayBuffer` with any SB3 algorithm.
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_ve.buffers import reward_goal_keys
+from sb3_ve.buffers import VirtualExperienceReplayBuffer, reward_goal_keys
 from sb3_ve.envs.mazes import MazeOracle
 from sb3_ve.envs.registration import maze_env_id
 from sb3_ve.evaluation import goal_success_rate
@@ -479,3 +482,25 @@ class GoalEvalCallback(BaseCallback):
             if new:
                 writer.writeheader()
             writer.writerow(row)
+
+
+class VirtualExperienceLoggerCallback(BaseCallback):
+    """
+    Log a :class:`~sb3_ve.buffers.VirtualExperienceReplayBuffer`'s curriculum statistics with any SB3 algorithm.
+
+    :class:`~sb3_ve.VESAC` logs them itself; with SAC, TD3 or TQC pass this callback to ``learn``.
+    The keys are listed in :meth:`~sb3_ve.buffers.VirtualExperienceReplayBuffer.log_stats`.
+
+    :param verbose: verbosity level
+    """
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        buffer = getattr(self.model, "replay_buffer", None)
+        if not isinstance(buffer, VirtualExperienceReplayBuffer):
+            raise TypeError(
+                "VirtualExperienceLoggerCallback needs a model with replay_buffer_class=VirtualExperienceReplayBuffer."
+            )
+        buffer.log_stats(self.logger)

@@ -378,7 +378,7 @@ def task_features(achieved_goal: np.ndarray, goal: np.ndarray, indices: Sequence
     Task features ``[proj(achieved_goal(s)), proj(g)]`` for the density model.
 
     The replay buffer passes goal *features* (the goals themselves, flattened, for vector goals; see
-    :meth:`sb3_ve.buffers.VirtualExperienceReplayBuffer.goal_features`).
+    :meth:`sb3_ve.buffers.curriculum.TaskDensityCurriculum.goal_features`).
 
     :param achieved_goal: (..., goal_dim) achieved goal (features) of the state s
     :param goal: (..., goal_dim) goal (features) g

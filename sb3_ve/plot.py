@@ -226,7 +226,7 @@ def plot_task_density(
     Heat map of the task density e(s, g) over goals g in the maze, for a fixed state s (paper Fig. 5).
 
     The density model is the saved buffer's ``buffer.density`` (a
-    :class:`~sb3_ve.density.TaskDensityModel`), scored on ``buffer.task_features(ag(s), g)``; the state
+    :class:`~sb3_ve.density.TaskDensityModel`), scored on ``buffer.curriculum.task_features(ag(s), g)``; the state
     and the goals are the agent at rest at the given xy (``oracle.goal_state``, so full-state goals get
     the nominal pose). Values are shown relative to the maximum over the free cells.
 
@@ -259,7 +259,7 @@ def plot_task_density(
     ys = np.linspace(-grid.y_map_center, grid.y_map_center, resolution)
     gx, gy = np.meshgrid(xs, ys)
     goals_xy = np.stack([gx.ravel(), gy.ravel()], axis=-1)
-    features = buffer.task_features(
+    features = buffer.curriculum.task_features(
         np.repeat(oracle.goal_state(s_xy)[None], len(goals_xy), axis=0), oracle.goal_state(goals_xy)
     )
     log_e = buffer.density.log_density(features).reshape(gx.shape)

@@ -43,8 +43,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from sb3_ve.buffers import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
-from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES, GoalEvalCallback
+from sb3_ve.buffers import VirtualExperienceReplayBuffer
+from sb3_ve.callbacks import DEFAULT_EVAL_EPISODES, GoalEvalCallback, VirtualExperienceLoggerCallback
 from sb3_ve.gcsl import GCSL
 from sb3_ve.vesac import VESAC
 from sb3_ve.vesac.extractors import ImageGoalExtractor, VectorGoalExtractor

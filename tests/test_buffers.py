@@ -19,8 +19,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.her import HerReplayBuffer
 from test_her_dropin import GridGoalEnv
 
-from sb3_ve import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
+from sb3_ve import VirtualExperienceReplayBuffer
+from sb3_ve.callbacks import VirtualExperienceLoggerCallback
 from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.vesac.subgoal_sampling import sample_states
 
 # IdGoalEnv's episodes last MAX_STEPS steps; N_STEPS leaves episodes 0..6 finished and episode 7 unfinished.
 MAX_STEPS = 10
@@ -407,13 +409,13 @@ def test_density_filter_hand_computed(id_vec_env):
             [False, False, False, False],
         ]
     )
-    np.testing.assert_array_equal(buffer.density_filter(log_e, usable), expected)
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(log_e, usable), expected)
     # default usable = all
-    np.testing.assert_array_equal(buffer.density_filter(log_e[:2]), expected[:2])
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(log_e[:2]), expected[:2])
     # the band is the configured one
     wide = make_buffer(id_vec_env(), density_band=(0.5, 1.0))
-    np.testing.assert_array_equal(wide.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, True, False]])
-    np.testing.assert_array_equal(buffer.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, False, False]])
+    np.testing.assert_array_equal(wide.curriculum.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, True, False]])
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, False, False]])
 
 
 def _fake_log_density(features: np.ndarray) -> np.ndarray:
@@ -451,7 +453,7 @@ def test_density_choice_is_in_band_with_fake_density(filled_id_buffer, monkeypat
         virtual = row_slices(buffer, batch_size)[2]
         # scored rows are the batch's virtual rows, in order
         np.testing.assert_array_equal(features.reshape(-1, n_candidates, 4)[:, 0, :2], rows["obs_ag"][virtual])
-        result = chosen_in_band(features, log_e, rows["obs_dg"][virtual], buffer.density_band, n_candidates)
+        result = chosen_in_band(features, log_e, rows["obs_dg"][virtual], buffer.curriculum.band, n_candidates)
         has_band, chosen_ok, usable_ok = result.T
         assert np.all(chosen_ok[has_band]), "a virtual goal outside the band although an in-band candidate existed"
         assert np.all(usable_ok)
@@ -496,7 +498,7 @@ def test_density_choice_is_in_band_with_trained_flow(filled_id_buffer):
     rows = as_numpy(buffer.sample(128))
     features, log_e = calls[0]
     assert np.isfinite(log_e).all() and np.ptp(log_e) > 0.1  # the flow is not constant
-    result = chosen_in_band(features, log_e, rows["obs_dg"][row_slices(buffer, 128)[2]], buffer.density_band, n_candidates)
+    result = chosen_in_band(features, log_e, rows["obs_dg"][row_slices(buffer, 128)[2]], buffer.curriculum.band, n_candidates)
     has_band, chosen_ok, _ = result.T
     assert has_band.any()
     assert np.all(chosen_ok[has_band])
@@ -805,7 +807,7 @@ def test_sample_states_come_from_finished_episodes(filled_id_buffer):
     """sample_states draws next-observation states of finished episodes only."""
     buffer, _ = filled_id_buffer()
     np.random.seed(21)
-    states = buffer.sample_states(200)
+    states = sample_states(buffer, 200)
     assert set(states) == {"observation", "achieved_goal"}
     ag = states["achieved_goal"].numpy()
     assert set(ag[:, 0].astype(int)) <= FINISHED
@@ -918,7 +920,7 @@ def test_density_scored_fraction_scores_part_of_the_virtual_rows(filled_id_buffe
     rows = as_numpy(buffer.sample(100))
     _, _, virtual = row_slices(buffer, 100)
     assert scored == [20 * 8], "half of the 40 virtual rows, 8 candidates each"
-    assert buffer._stats["scored_rows"] == 20
+    assert buffer.curriculum.stats["scored_rows"] == 20
     assert np.all(rows["obs_dg"][virtual][:, 0] != rows["obs_ag"][virtual][:, 0]), "every virtual row keeps a virtual goal"
     with pytest.raises(ValueError, match="density_scored_fraction"):
         filled_id_buffer(density_scored_fraction=1.5)

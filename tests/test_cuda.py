@@ -17,6 +17,7 @@ import torch as th
 
 import sb3_ve  # noqa: F401  (registers the env ids)
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve.vesac.subgoal_sampling import sample_states
 
 DEVICE = os.environ.get("SB3_VE_TEST_DEVICE", "cuda")
 pytestmark = pytest.mark.skipif(
@@ -64,7 +65,7 @@ def test_policy_and_buffer_tensors_on_the_device(model):
     batch = model.replay_buffer.sample(16)
     assert {_device_type(value) for value in batch.observations.values()} == {device}
     assert _device_type(batch.actions) == _device_type(batch.rewards) == device
-    states = model.replay_buffer.sample_states(8)
+    states = sample_states(model.replay_buffer, 8)
     assert {_device_type(value) for value in states.values()} == {device}
 
 
@@ -73,7 +74,7 @@ def test_density_flow_on_the_buffer_device(model):
     buffer = model.replay_buffer
     assert buffer.density.n_updates >= 2 and buffer.density_ready
     assert {p.device.type for p in buffer.density.flow.parameters()} == {buffer.device.type}
-    features = buffer.task_features(np.zeros((5, 2)), np.ones((5, 2)))
+    features = buffer.curriculum.task_features(np.zeros((5, 2)), np.ones((5, 2)))
     log_e = buffer.density.log_density(features)
     assert log_e.shape == (5,) and np.isfinite(log_e).all()
 

@@ -27,7 +27,8 @@ from stable_baselines3.her import HerReplayBuffer
 
 import sb3_ve  # noqa: F401  (registers the sb3_ve/... ids)
 from sb3_ve import VESAC, VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
-from sb3_ve.buffers import flat_goal_features, load_replay_buffer, read_replay_buffer
+from sb3_ve.buffers.files import load_replay_buffer, read_replay_buffer
+from sb3_ve.buffers.goal_spaces import flat_goal_features
 
 N_BITS = 4
 CONTINUOUS_ALGOS = (DDPG, TD3, SAC, TQC)
@@ -215,7 +216,7 @@ def test_dqn_learns_on_other_goal_spaces(goal_kind):
     # default features: 2 floats per cell for Box / MultiDiscrete goals, the index for Discrete goals
     assert buffer.density.feature_dim == (2 if goal_kind == "discrete" else 4)
     goals = buffer.next_observations["achieved_goal"][:5, 0]
-    features = buffer.task_features(goals, goals)
+    features = buffer.curriculum.task_features(goals, goals)
     np.testing.assert_array_equal(features[:, : features.shape[1] // 2], goals.reshape(5, -1).astype(np.float32))
     assert_relabeled_rewards_are_compute_reward(model)
 

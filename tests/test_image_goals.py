@@ -13,7 +13,7 @@ from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.vec_env import DummyVecEnv, VecTransposeImage
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
-from sb3_ve.buffers import GOAL_STATE_KEYS
+from sb3_ve.buffers.goal_spaces import GOAL_STATE_KEYS
 from sb3_ve.vesac.extractors import ImageGoalExtractor, TaskRepresentation, VectorGoalExtractor
 
 SIZE = 12

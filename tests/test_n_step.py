@@ -12,7 +12,7 @@ from conftest import collect, make_buffer, make_id_vec_env, make_maze_vec_env
 from stable_baselines3 import SAC
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
-from sb3_ve.buffers import load_replay_buffer
+from sb3_ve.buffers.files import load_replay_buffer
 
 GAMMA = 0.9
 MAX_STEPS = 10  # IdGoalEnv episodes: achieved goal [episode id, t], t = 0..10
@@ -201,7 +201,7 @@ def test_a_saved_buffer_with_other_n_step_returns_is_refused_by_name(tmp_path):
     same.load_replay_buffer(path)
     loaded = same.replay_buffer
     assert (loaded.n_steps, loaded.gamma, loaded.size()) == (3, 0.97, saver.replay_buffer.size())
-    # SAC with the VE buffer, through sb3_ve.buffers.load_replay_buffer: its replay_buffer_kwargs set the expectation
+    # SAC with the VE buffer, through sb3_ve.buffers.files.load_replay_buffer: its replay_buffer_kwargs set the expectation
     load_replay_buffer(_model(SAC, gamma=0.97, replay_buffer_kwargs=dict(n_steps=3, gamma=0.97)), path)
     with pytest.raises(ValueError, match="3-step returns, the model trains with 1-step"):
         load_replay_buffer(_model(SAC), path)

@@ -10,13 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sb3_ve.buffers import ACTUAL, N_TRAJECTORY_CANDIDATES, REAL, VIRTUAL
+from sb3_ve.buffers import ACTUAL, REAL, VIRTUAL
+from sb3_ve.vesac.subgoal_sampling import N_TRAJECTORY_CANDIDATES, hindsight_subgoals, trajectory_subgoal_candidates
 
 MAX_STEPS = 10
 
 
 def _candidate_ids(buffer, sources, n_subgoals=1):
-    states, valid = buffer.trajectory_subgoal_candidates(sources, n_subgoals)
+    states, valid = trajectory_subgoal_candidates(buffer, sources, n_subgoals)
     ag = states["achieved_goal"].numpy()  # (n, C, k, 2): [episode, step]
     np.testing.assert_array_equal(states["observation"].numpy(), ag)  # IdGoalEnv: observation == achieved goal
     return ag[..., 0].astype(int), ag[..., 1].astype(int), valid
@@ -104,17 +105,17 @@ def test_trajectory_candidates_of_a_subset_of_rows(filled_id_buffer):
 def test_valid_transitions_are_cached_until_an_episode_ends(filled_id_buffer, id_vec_env):
     """The valid-transition index is recomputed only when an episode ends or is overwritten."""
     buffer, vec_env = filled_id_buffer()
-    first = buffer._valid_indices()
-    assert buffer._valid_indices() is first
+    first = buffer.valid_indices()
+    assert buffer.valid_indices() is first
     obs = vec_env.reset()
     action = np.zeros((1, 1), dtype=np.float32)
     new_obs, reward, _, info = vec_env.step(action)
     buffer.add(obs, new_obs, action, reward, np.array([False]), info)
-    assert buffer._valid_indices() is first, "a step inside an episode changes nothing"
+    assert buffer.valid_indices() is first, "a step inside an episode changes nothing"
     buffer.add(new_obs, new_obs, action, reward, np.array([True]), info)
-    assert buffer._valid_indices() is not first
-    assert len(buffer._valid_indices()) > len(first)
-    np.testing.assert_array_equal(buffer._valid_indices(), np.flatnonzero(buffer.ep_length > 0))
+    assert buffer.valid_indices() is not first
+    assert len(buffer.valid_indices()) > len(first)
+    np.testing.assert_array_equal(buffer.valid_indices(), np.flatnonzero(buffer.ep_length > 0))
 
 
 @pytest.mark.parametrize("n_subgoals", [1, 2])
@@ -126,7 +127,7 @@ def test_hindsight_subgoals_split_the_travelled_path_in_time(filled_id_buffer, n
     buffer, _ = filled_id_buffer(virtual_fraction=0.3, actual_fraction=0.5, virtual_goal_selection="uniform")
     np.random.seed(4)
     samples, sources = buffer.sample_with_sources(200)
-    states, has_path = buffer.hindsight_subgoals(sources, n_subgoals)
+    states, has_path = hindsight_subgoals(buffer, sources, n_subgoals)
     np.testing.assert_array_equal(has_path, sources.kind == ACTUAL)
     ag = states["achieved_goal"].numpy()[has_path]  # (n, k, 2): [episode, step of the next observation]
     row_ep, row_t = samples.observations["achieved_goal"].numpy()[has_path].astype(int).T

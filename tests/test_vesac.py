@@ -18,6 +18,7 @@ from stable_baselines3.her import HerReplayBuffer
 from sb3_ve import VESAC
 from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.vesac.extractors import TaskRepresentation
+from sb3_ve.vesac.subgoal_sampling import hindsight_subgoals, trajectory_subgoal_candidates
 from sb3_ve.vesac.vesac import gaussian_kl, reverse_mixture_kl, soft_update
 
 gym.register_envs(gymnasium_robotics)
@@ -236,7 +237,7 @@ def test_trajectory_candidates_are_the_buffer_states_plus_random_ones():
     candidates, valid = model._subgoal_candidates(sources)
     assert candidates.shape == (16, 2 + 3, 1, model.subgoal_net.state_dim)
     np.random.seed(5)
-    states, traj_valid = model.replay_buffer.trajectory_subgoal_candidates(sources, 1)
+    states, traj_valid = trajectory_subgoal_candidates(model.replay_buffer, sources, 1)
     expected = th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
     th.testing.assert_close(candidates[:, :2], expected)
     np.testing.assert_array_equal(valid[:, :2].numpy(), traj_valid)
@@ -318,7 +319,7 @@ def test_hindsight_objective_regresses_on_path_midpoints_without_values(monkeypa
     monkeypatch.setattr(model, "sequence_cost", no_values)
     monkeypatch.setattr(model, "distance", no_values)
     loss, stats = model._subgoal_loss(task, mean, log_std, sources)
-    states, has_path = model.replay_buffer.hindsight_subgoals(sources, 1)
+    states, has_path = hindsight_subgoals(model.replay_buffer, sources, 1)
     targets = th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
     rows = th.as_tensor(has_path)
     expected = -th.distributions.Normal(mean[rows], log_std[rows].exp()).log_prob(targets[rows]).sum(dim=(1, 2)).mean()

@@ -42,6 +42,7 @@ from sb3_ve.buffers import (
 from sb3_ve.utils import warn_if_slow_torch_threads
 from sb3_ve.vesac.extractors import ImageGoalExtractor, TaskRepresentation
 from sb3_ve.vesac.policies import MlpPolicy, MultiInputPolicy, SubgoalNetwork, VESACPolicy
+from sb3_ve.vesac.subgoal_sampling import hindsight_subgoals, sample_states, trajectory_subgoal_candidates
 
 SelfVESAC = TypeVar("SelfVESAC", bound="VESAC")
 
@@ -673,7 +674,7 @@ class VESAC(SAC):
         n, k = len(sources.batch_indices), self.n_subgoals
         parts, masks = [], []
         if self.subgoal_candidates == "trajectory":
-            states, valid = self.replay_buffer.trajectory_subgoal_candidates(sources, k, env=self._vec_normalize_env)
+            states, valid = trajectory_subgoal_candidates(self.replay_buffer, sources, k, env=self._vec_normalize_env)
             n_slots = valid.shape[1]
             flat = {key: value.reshape(n * n_slots * k, *value.shape[3:]) for key, value in states.items()}
             parts.append(self.policy.represent_states(flat).view(n, n_slots, k, -1))
@@ -730,7 +731,7 @@ class VESAC(SAC):
         travelled path from s to g into k + 1 equal stretches of time
         (:meth:`~sb3_ve.buffers.VirtualExperienceReplayBuffer.hindsight_subgoals`). Zero without actual rows.
         """
-        states, has_path = self.replay_buffer.hindsight_subgoals(sources, self.n_subgoals, env=self._vec_normalize_env)
+        states, has_path = hindsight_subgoals(self.replay_buffer, sources, self.n_subgoals, env=self._vec_normalize_env)
         if not has_path.any():
             return th.zeros((), device=subgoal_mean.device)
         n, k = subgoal_mean.shape[:2]
@@ -779,7 +780,7 @@ class VESAC(SAC):
     @th.no_grad()
     def _buffer_states(self, n: int) -> th.Tensor:
         """n random buffer states as subgoals: their state representations (n, state_dim)."""
-        return self.policy.represent_states(self.replay_buffer.sample_states(n, env=self._vec_normalize_env))
+        return self.policy.represent_states(sample_states(self.replay_buffer, n, env=self._vec_normalize_env))
 
     @th.no_grad()
     def _kl_subgoals(self, obs: dict[str, th.Tensor], subgoal_mean: th.Tensor, subgoal_log_std: th.Tensor) -> th.Tensor:
