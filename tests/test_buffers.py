@@ -244,6 +244,15 @@ def test_two_finished_episodes_suffice_for_all_virtual_rows(filled_id_buffer):
         (dict(virtual_fraction=0.5, actual_fraction=0.7), r"actual_fraction \+ virtual_fraction = 1.2 > 1"),
         (dict(virtual_fraction=0.9), r"virtual_fraction=0.9 exceeds the relabeled share"),
         (dict(n_candidates=0), r"n_candidates must be >= 1"),
+        (dict(n_candidates=2.5), r"n_candidates must be >= 1, an integer"),
+        (dict(buffer_size=0), r"buffer_size must be >= 1"),
+        (dict(n_sampled_goal=0), r"n_sampled_goal must be >= 1"),
+        (dict(density_batch_size=0), r"density_batch_size must be >= 1"),
+        (dict(density_fifo_size=0), r"density_fifo_size must be >= 1"),
+        (dict(density_train_freq=0), r"density_train_freq must be >= 1"),
+        (dict(density_warmup_updates=-1), r"density_warmup_updates must be >= 0"),
+        (dict(density_learning_rate=0.0), r"density_learning_rate must be > 0"),
+        (dict(density_scored_fraction=1.5), r"density_scored_fraction must be in \[0, 1\]"),
         (dict(density_band=(0.5, 0.5)), r"density_band"),
         (dict(density_band=(1.2, 0.8)), r"density_band"),
         (dict(density_band=(-0.1, 1.0)), r"density_band"),
@@ -283,6 +292,23 @@ def test_fraction_errors_name_a_fix_that_works(id_vec_env, kwargs):
     lower = re.search(r"Lower virtual_fraction to at most ([0-9.]+)", message)
     if lower is not None:  # actual_fraction=None: HER's relabeled share caps virtual_fraction
         assert make_buffer(id_vec_env(), **{**kwargs, "virtual_fraction": float(lower.group(1))}).actual_fraction == 0.0
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_density_gradient_steps_was_removed_with_its_reason(id_vec_env, steps):
+    """density_gradient_steps (one flow step per round in every run) is refused, naming the release and the reason."""
+    with pytest.raises(TypeError, match=r"density_gradient_steps was removed in sb3-ve 0\.2: .*one gradient step per"):
+        make_buffer(id_vec_env(), density_gradient_steps=steps)
+    with pytest.raises(TypeError, match=r"unexpected keyword argument\(s\) \['no_such_option'\]"):
+        make_buffer(id_vec_env(), no_such_option=1)
+
+
+def test_one_flow_step_every_density_train_freq_samples(filled_id_buffer):
+    """The flow takes exactly one gradient step per training round: n_updates = number of samples // train_freq."""
+    buffer, _ = filled_id_buffer(virtual_fraction=0.4, density_train_freq=3, density_batch_size=32)
+    for calls in range(1, 10):
+        buffer.sample(16)
+        assert buffer.density.n_updates == calls // 3
 
 
 def test_non_dict_observation_space_raises_type_error():
@@ -714,6 +740,57 @@ def test_load_with_truncate_last_trajectory_makes_open_episode_sampleable(tmp_pa
     model3.load_replay_buffer(path, truncate_last_traj=False)
     with pytest.raises(RuntimeError, match="learning_starts"):
         model3.replay_buffer.sample(8)
+
+
+def legacy_state(buffer: VirtualExperienceReplayBuffer) -> dict:
+    """The pickled state of ``buffer`` in sb3-ve 0.1's layout: the curriculum's attributes on the buffer."""
+    state = buffer.__getstate__()
+    curriculum = state.pop("curriculum")
+    state.update(
+        density=curriculum.density,
+        density_band=curriculum.band,
+        n_candidates=curriculum.n_candidates,
+        density_scored_fraction=curriculum.scored_fraction,
+        task_feature_indices=curriculum.task_feature_indices,
+        goal_feature_fn=curriculum.goal_feature_fn,
+        _goal_shape=curriculum.goal_shape,
+        density_train_freq=curriculum.train_freq,
+        density_gradient_steps=1,
+        density_warmup_updates=curriculum.warmup_updates,
+        n_samples=curriculum.n_batches,
+        _density_losses=[],
+    )
+    return state
+
+
+@pytest.mark.filterwarnings("ignore:Virtual goals need a second finished episode")
+def test_buffer_pickled_by_sb3_ve_0_1_loads_its_curriculum_and_samples_identically():
+    """A 0.1 buffer (curriculum attributes on the buffer) loads with the same flow, B_l and schedule, and samples alike."""
+    model = make_sac()
+    model.learn(75)
+    buffer = model.replay_buffer
+    for _ in range(6):
+        buffer.sample(64)
+    state = legacy_state(buffer)
+    old = VirtualExperienceReplayBuffer.__new__(VirtualExperienceReplayBuffer)
+    old.__setstate__(pickle.loads(pickle.dumps(state)))
+    old.set_env(model.get_env())
+    assert old.curriculum.band == buffer.curriculum.band and old.curriculum.n_batches == buffer.curriculum.n_batches
+    np.testing.assert_array_equal(old.density.fifo.data, buffer.density.fifo.data)
+    for attr in ("density", "density_band", "n_samples", "density_train_freq", "_goal_shape"):
+        assert attr not in old.__dict__, attr
+    np.random.seed(3)
+    th.manual_seed(3)
+    a = buffer.sample(64)
+    np.random.seed(3)
+    th.manual_seed(3)
+    b = old.sample(64)
+    for key in a.observations:
+        assert th.equal(a.observations[key], b.observations[key])
+    assert th.equal(a.rewards, b.rewards)
+    state["density_gradient_steps"] = 2
+    with pytest.raises(ValueError, match=r"density_gradient_steps=2, which sb3-ve 0\.2 removed"):
+        VirtualExperienceReplayBuffer.__new__(VirtualExperienceReplayBuffer).__setstate__(state)
 
 
 def test_buffer_pickled_before_the_valid_index_cache_truncates_and_samples():
