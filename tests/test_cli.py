@@ -97,6 +97,11 @@ def _expected_env_ids() -> set[str]:
         for goal in ("", "-FullState"):
             ids |= {f"sb3_ve/{agent}-{maze}{goal}-v0" for maze in ("U", "S", "W", "Pi")}
             ids.add(f"sb3_ve/{agent}-U{goal}-Constrained-v0")
+    # the point mass at 5 simulation steps per env step, with the big mazes and their stitching split
+    for goal in ("", "-FullState"):
+        ids |= {f"sb3_ve/PointMaze-{maze}{goal}-v1" for maze in ("U", "S", "W", "Pi", "Large", "Giant")}
+        ids |= {f"sb3_ve/PointMaze-{maze}{goal}-Stitch-v1" for maze in ("Large", "Giant")}
+        ids.add(f"sb3_ve/PointMaze-U{goal}-Constrained-v1")
     return ids
 
 
@@ -271,6 +276,8 @@ def test_train_help_explains_progress_and_the_changed_defaults():
     process = _run("sb3_ve.train", "--help", timeout=120)
     lines = process.stdout.splitlines()
     assert any("--no-progress-bar" in line for line in lines[:15])  # sb3-ve's options first
+    (algo,) = [line for line in lines if line.startswith("  --algo {")]  # RL Zoo's choices, with sb3-ve's algorithms
+    assert {"vesac", "ris", "gcsl", "sac"} <= set(algo.split()[1].strip("{}").split(","))
     (progress,) = [i for i, line in enumerate(lines) if line.startswith("  -P, --progress")]
     assert lines[progress + 1].strip() == "[sb3_ve.train: on by default, no need to pass it; --no-progress-bar turns it off]"
     for option, note in ZOO_DEFAULT_NOTES.items():
