@@ -54,7 +54,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_ve.buffers import VirtualExperienceReplayBuffer, reward_goal_keys
 from sb3_ve.envs.mazes import MazeOracle
-from sb3_ve.envs.registration import maze_env_id
+from sb3_ve.envs.registration import MULTIWORLD_ANT_EVAL_IDS, maze_env_id
 from sb3_ve.evaluation import goal_success_rate
 
 #: evaluation tasks in the order of the CSV columns
@@ -100,12 +100,16 @@ def goal_eval_env_ids(env_id: str) -> dict[str, str]:
       the constrained and stitching training ids), ``hardest`` its ``-Hardest`` id, for the
       constrained U-maze ``cross_side`` its ``-CrossSide`` id and for the stitching split of the big
       mazes (``-Stitch-v1``) ``far`` its ``-Far-v1`` id;
+    * the authors' Ant mazes ``sb3_ve/{M}[-XY][-Hardest]-v0`` (``AntULong``, ...): ``random`` is the
+      training-task id, ``hardest`` its ``-Hardest-v0`` id (:data:`~sb3_ve.envs.registration.MULTIWORLD_ANT_EVAL_IDS`);
     * any other id (``sb3_ve/Reacher7DoF-v0``, ``FetchReach-v4``, ...): ``random`` only, the id itself.
 
     :param env_id: the training env id
     :return: evaluation task name -> env id
     :raises ValueError: for a maze id of a maze, task or version that has no registered id
     """
+    if env_id in MULTIWORLD_ANT_EVAL_IDS:
+        return dict(MULTIWORLD_ANT_EVAL_IDS[env_id])
     match = _MAZE_ID.match(env_id)
     if match is None:
         return {"random": env_id}

@@ -44,7 +44,7 @@ def _snapshot(folder: Path) -> dict[Path, int]:
 
 
 def test_experiments_never_write_into_committed_results(monkeypatch, capsys):
-    """Issue 16's command, with --out benchmarks/results or --save-results, is refused before anything is written."""
+    """An experiment's command, with --out benchmarks/results or --save-results, is refused before anything is written."""
     monkeypatch.chdir(REPO)
     before = _snapshot(COMMITTED)
     had_pointmaze = (COMMITTED / "pointmaze").exists()  # committed once its runs are
@@ -196,11 +196,37 @@ def test_missing_zoo_extra_gives_the_install_hint():
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO, check=False)
     assert process.returncode == 1, process.stderr
-    assert "missing module(s) 'yaml' (package pyyaml)" in process.stderr
-    assert "pip install 'sb3-ve[zoo]'" in process.stderr and "Traceback" not in process.stderr
+    assert "python -m sb3_ve.benchmark needs the Python module 'yaml' (package pyyaml)" in process.stderr
+    assert 'pip install "sb3-ve[zoo]"' in process.stderr and "Traceback" not in process.stderr
     with pytest.raises(SystemExit) as exit_info:  # with the extra installed, --help works
         main(["--help"])
     assert exit_info.value.code == 0
+
+
+def test_table_finds_the_committed_results_from_another_folder(tmp_path):
+    """
+    --table run outside the repository root reads the checkout's committed results (the same tables as from the
+    root); where there are none it names the folders it looked in and --results-dir.
+    """
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    command = [sys.executable, "-m", "sb3_ve.benchmark", "--table", "--no-archive"]
+    at_root = subprocess.run(command, capture_output=True, text=True, env=env, cwd=REPO, check=True).stdout
+    elsewhere = subprocess.run(command, capture_output=True, text=True, env=env, cwd=tmp_path, check=False)
+    assert elsewhere.returncode == 0, elsewhere.stderr
+    assert elsewhere.stdout == at_root and "### pointmaze (suite v" in at_root
+    missing = tmp_path / "no-results"
+    process = subprocess.run(
+        [*command, "--results-dir", str(missing)], capture_output=True, text=True, env=env, cwd=tmp_path, check=False
+    )
+    assert process.returncode == 1 and "Traceback" not in process.stderr
+    assert str(missing) in process.stderr and "--results-dir" in process.stderr
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    process = subprocess.run(
+        [*command, "--results-dir", str(empty)], capture_output=True, text=True, env=env, cwd=tmp_path, check=False
+    )
+    assert process.returncode == 1 and f"no aggregate.json under {empty}" in process.stderr
+    assert "--results-dir" in process.stderr
 
 
 def _fake_finished_run(suite_dir: Path, spec, wall_time_s: float, commit: str, **spec_changes) -> None:
@@ -258,7 +284,7 @@ def test_status_lists_finished_and_missing_runs_with_their_cost(tmp_path, capsys
 @needs_git
 def test_runs_being_added_do_not_mark_the_code_dirty(tmp_path):
     """A suite's new runs and its updated meta.json under benchmarks/results/ leave 'dirty' False; code changes set it."""
-    from sb3_ve.benchmark.runner import git_info
+    from sb3_ve.benchmark.provenance import git_info
 
     repo = tmp_path / "repo"
     (repo / "benchmarks" / "results" / "pointmaze" / "runs").mkdir(parents=True)
@@ -286,7 +312,7 @@ def test_result_file_header_names_command_commit_and_versions(monkeypatch):
 
     import torch as th
 
-    from sb3_ve.benchmark.runner import git_info, result_file_header
+    from sb3_ve.benchmark.provenance import git_info, result_file_header
 
     monkeypatch.setattr(sys, "orig_argv", ["python", "benchmarks/update_speed.py", "--out", "x y.json"], raising=False)
     header = result_file_header(steps=20, timing="fastest round")
@@ -303,7 +329,8 @@ def test_a_setting_named_since_a_run_was_made_matches_the_value_it_had(tmp_path)
     """
     import dataclasses
 
-    from sb3_ve.benchmark.runner import SETTINGS_ADDED_LATER, build_matrix, check_finished_run
+    from sb3_ve.benchmark.matrix import build_matrix
+    from sb3_ve.benchmark.store import SETTINGS_ADDED_LATER, check_finished_run
 
     suite = get_suite("pointmaze")
     spec = next(s for s in build_matrix(suite, methods=["ris"], envs=["sb3_ve/PointMaze-U-v0"]) if s.seed == 0)
