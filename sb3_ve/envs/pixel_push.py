@@ -2,12 +2,10 @@
 Pixel-based pushing (paper §5.1, the Sawyer push task) on gymnasium-robotics' Fetch arm.
 
 The paper's visual pushing task (a Sawyer arm pushing a puck on a table, images as observations and
-goals) is rebuilt here on the MuJoCo model of gymnasium-robotics' ``FetchPush-v4``
-(``gymnasium_robotics/envs/assets/fetch/push.xml``, loaded as shipped and edited through
-:class:`mujoco.MjSpec` before it is compiled, not copied). Fetch rather than Metaworld's Sawyer:
-``metaworld`` is not available in this machine's package registry and pins ``mujoco==3.3.0``, while
-the Fetch model ships with gymnasium-robotics, already a dependency (and maintained for mujoco 3.x;
-gymnasium-robotics 1.4.2 pins ``mujoco < 3.12``, as its Fetch envs fail on later versions).
+goals) is rebuilt here on the MuJoCo model of gymnasium-robotics' ``FetchPush-v4``, loaded as shipped
+and edited before it is compiled (:mod:`sb3_ve.envs.pixel_push_scene`). Fetch rather than
+Metaworld's Sawyer: the Fetch model ships with gymnasium-robotics, already a dependency, while
+``metaworld`` pins an old mujoco (the Method page's departures from the paper say more).
 
 Differences from the paper's Sawyer task:
 
@@ -22,32 +20,19 @@ Differences from the paper's Sawyer task:
   and 5 cm height, the block's height, so that the fingertips, held at the puck's centre height,
   clear the table by about 6 mm.
 
-Offscreen rendering (the observation images) uses :class:`mujoco.Renderer`, whose OpenGL backend
-``import mujoco`` picks once, from the ``MUJOCO_GL`` environment variable
-(``mujoco.rendering.classic.gl_context``; unset means GLFW, which needs a display). On a headless
-Linux machine (no ``DISPLAY`` / ``WAYLAND_DISPLAY``) this module runs
-``os.environ.setdefault("MUJOCO_GL", "egl")`` before it imports mujoco, and :mod:`sb3_ve.envs` imports
-this module first, so ``import sb3_ve`` before anything imports mujoco selects EGL (Mesa's EGL renders
-on the CPU, without a GPU). An explicit ``MUJOCO_GL`` is kept. If mujoco was imported first (e.g.
-``import gymnasium_robotics`` before ``import sb3_ve``) without ``MUJOCO_GL``, the env's renderer
-still gets an EGL context on a headless machine (:func:`headless_gl_backend`); setting
-``MUJOCO_GL=egl`` in the shell avoids the question altogether.
+The task is split by job: this module holds the env (resets, the hand controller, steps, rewards);
+:mod:`sb3_ve.envs.pixel_push_scene` the MuJoCo model and what the images draw;
+:mod:`sb3_ve.envs.pixel_push_goals` the paired goal states (sampling, checks, ``compute_reward``'s
+inputs); :mod:`sb3_ve.envs.offscreen` the offscreen renderer and the headless OpenGL set-up (it sets
+``MUJOCO_GL=egl`` on a headless Linux machine before mujoco is imported, and is imported first).
 """
 
 from __future__ import annotations
 
-import os
-import sys
+# first: on headless Linux it sets MUJOCO_GL=egl before anything imports mujoco, which reads it once
+from sb3_ve.envs.offscreen import OffscreenCamera, headless_gl_backend
 
-# headless Linux only: with a display GLFW works, and "egl" is not a valid MUJOCO_GL on macOS / Windows
-if sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-    os.environ.setdefault("MUJOCO_GL", "egl")
-
-# the imports follow: ``import mujoco`` reads MUJOCO_GL
-import atexit
-import contextlib
-import weakref
-from collections.abc import Iterator
+# isort: split
 from typing import Any, ClassVar, SupportsFloat
 
 import mujoco
@@ -58,98 +43,43 @@ from gymnasium_robotics.core import GoalEnv
 from gymnasium_robotics.envs.fetch import MujocoFetchEnv
 from gymnasium_robotics.envs.fetch.push import MODEL_XML_PATH
 
-#: radius of the puck (metres): the paper's 4 cm puck
-PUCK_RADIUS = 0.04
-#: half height of the puck (metres): 5 cm tall, as Fetch's block
-PUCK_HALF_HEIGHT = 0.025
-#: centre of the workspace rectangle on the table (world x, y), in front of the robot
-WORKSPACE_CENTER = (1.30, 0.75)
-#: size of the workspace (world x, y): 20 cm along the reach direction x, 40 cm across it along y
-WORKSPACE_SIZE = (0.20, 0.40)
-#: side of the square area the camera sees, centred on the workspace (metres)
-CAMERA_VIEW = 0.60
+from sb3_ve.envs.pixel_push_goals import (
+    as_goal_states,
+    check_goal_state,
+    goal_state_space,
+    sample_hand_puck,
+    success_info,
+)
+from sb3_ve.envs.pixel_push_scene import (
+    CAMERA_NAME,
+    CAMERA_VIEW,
+    PUCK_HALF_HEIGHT,
+    PUCK_RADIUS,
+    WORKSPACE_CENTER,
+    WORKSPACE_SIZE,
+    build_push_scene,
+    image_scene_option,
+)
+
+__all__ = [
+    "CAMERA_VIEW",
+    "GRIPPER_QUAT",
+    "MAX_HAND_STEP",
+    "PUCK_HALF_HEIGHT",
+    "PUCK_PARKING",
+    "PUCK_RADIUS",
+    "WORKSPACE_CENTER",
+    "WORKSPACE_SIZE",
+    "FetchPixelPushEnv",
+    "headless_gl_backend",
+]
+
 #: Fetch's mocap moves the hand by at most this much per step (``BaseFetchEnv._set_action``)
 MAX_HAND_STEP = 0.05
-CAMERA_NAME = "pixel_push:top"
-#: geom group of the mocap's axis geoms, hidden in the images (and in gymnasium's viewer)
-HIDDEN_GROUP = 5
-#: geom group of the arm's links above the fingers, hidden in the images unless ``show_arm``
-ARM_GROUP = 2
-#: the fingers, the part of the hand that touches the puck and the hand seen in the images
-FINGER_GEOMS = ("robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
-#: a massless, collision-free disc (a site) at the hand between the fingertips, so the hand reads clearly in
-#: small images: radius (metres; the fingers cover 3 cm x 3 cm), half height, and the only site group drawn
-HAND_MARKER_RADIUS = 0.02
-HAND_MARKER_HALF_HEIGHT = 0.005
-HAND_MARKER_GROUP = 4
 #: where the puck waits while the arm is moved at reset: on the floor, beside the table, out of reach
 PUCK_PARKING = (1.62, 1.35)
 #: Fetch's fixed gripper orientation (``BaseFetchEnv._set_action``)
 GRIPPER_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
-PUCK_RGBA = (0.15, 0.35, 0.85, 1.0)
-FINGER_RGBA = (0.85, 0.2, 0.15, 1.0)
-
-
-def _needs_egl_fallback() -> bool:
-    """Whether mujoco chose GLFW (``MUJOCO_GL`` unset when it was imported) on a Linux machine without a display."""
-    context = getattr(mujoco, "GLContext", None)
-    return (
-        sys.platform.startswith("linux")
-        and getattr(context, "__module__", "") == "mujoco.glfw"
-        and os.environ.get("MUJOCO_GL", "egl").strip().lower() == "egl"  # not an explicit MUJOCO_GL=glfw
-        and not os.environ.get("DISPLAY")
-        and not os.environ.get("WAYLAND_DISPLAY")
-    )
-
-
-@contextlib.contextmanager
-def headless_gl_backend() -> Iterator[None]:
-    """
-    Context in which :class:`mujoco.Renderer` gets an EGL context where GLFW cannot work.
-
-    ``import mujoco`` picks its OpenGL backend once, from ``MUJOCO_GL``. When mujoco was imported
-    before this module could set ``MUJOCO_GL=egl`` (e.g. by gymnasium-robotics, or pytest's
-    conftest) and there is no display, GLFW fails; within this context the renderer's backend module
-    (``mujoco.rendering.classic.gl_context``) hands out EGL contexts instead, and is restored after.
-    Elsewhere (a display, or an explicit ``MUJOCO_GL``) it changes nothing.
-    """
-    if not _needs_egl_fallback():
-        yield
-        return
-    from mujoco.egl import GLContext as EGLContext
-    from mujoco.rendering.classic import gl_context
-
-    previous = gl_context.GLContext
-    gl_context.GLContext = EGLContext
-    try:
-        yield
-    finally:
-        gl_context.GLContext = previous
-
-
-#: renderers not closed yet (weak: a collected env's renderer closes itself, ``Renderer.__del__``)
-_OPEN_RENDERERS: weakref.WeakSet[mujoco.Renderer] = weakref.WeakSet()
-_exit_hook_registered = False
-
-
-def _close_open_renderers() -> None:
-    for renderer in list(_OPEN_RENDERERS):
-        renderer.close()
-
-
-def _close_at_exit(renderer: mujoco.Renderer) -> None:
-    """
-    Close ``renderer`` at interpreter exit if the env was not closed.
-
-    MuJoCo's EGL backend terminates its display in an ``atexit`` hook registered when the first context
-    is created; a context freed after that (``Renderer.__del__`` at shutdown) raises an ``EGLError``.
-    This module's hook is registered after the first renderer exists, so it runs first (LIFO).
-    """
-    global _exit_hook_registered
-    if not _exit_hook_registered:
-        atexit.register(_close_open_renderers)
-        _exit_hook_registered = True
-    _OPEN_RENDERERS.add(renderer)
 
 
 class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
@@ -166,13 +96,11 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
       ``[dx, dy, dz, 0]`` where ``dz = z_gain * (puck centre height - hand height) / 5 cm`` (clipped
       to [-1, 1]) holds the gripper at the puck's centre height; the gripper stays closed.
     * **Observation** (dict): ``observation``, the RGB image (``image_size``, ``image_size``, 3)
-      uint8 of a fixed orthographic top-down camera that sees a :data:`CAMERA_VIEW` (60 cm) square
-      centred on the workspace (the robot at the top, world +y to the right). The images show the
-      table, the blue puck and the hand: the red fingers and a red 4 cm disc between them (a site, no
-      physics); the arm's links above the fingers are hidden unless ``show_arm`` (seen from above
-      they cover the puck whenever it is behind the hand), and so are the mocap's axis geoms and
-      Fetch's other sites. ``achieved_goal``, a copy of that image; ``desired_goal``, the image
-      of the goal configuration, rendered at reset; ``achieved_goal_state`` and
+      uint8 of a fixed orthographic top-down camera over a :data:`CAMERA_VIEW` (60 cm) square centred
+      on the workspace, showing the table, the blue puck and the hand (red fingers and a red disc);
+      the arm's links above the fingers are hidden unless ``show_arm``
+      (:mod:`~sb3_ve.envs.pixel_push_scene`). ``achieved_goal``, a copy of that image; ``desired_goal``,
+      the image of the goal configuration, rendered at reset; ``achieved_goal_state`` and
       ``desired_goal_state``, the paired low-dimensional goals, float32 ``[hand_x, hand_y, puck_x,
       puck_y]`` (world xy, metres; the hand is the ``robot0:grip`` site between the fingertips).
     * **Resets**: the hand start, the puck start, the goal hand and the goal puck are uniform in the
@@ -193,9 +121,7 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
     (``env.unwrapped.goal_state_keys``) and call :meth:`compute_reward` on the states: positions
     cannot be read from pixels, so :meth:`compute_reward` refuses images.
 
-    Rendering is configured for speed (no shadows, reflections, skybox, haze or multisampling);
-    :meth:`close` frees the renderer's OpenGL context (also done when the env is garbage collected or
-    at interpreter exit, before MuJoCo's EGL display is terminated).
+    :meth:`close` frees the renderer's OpenGL context (:class:`~sb3_ve.envs.offscreen.OffscreenCamera`).
 
     :param image_size: side of the square images, in pixels (the paper's 84; 32 or 48 for cheap runs)
     :param distance_threshold: success radius (metres, xy) for the hand and for the puck
@@ -255,7 +181,7 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         self.workspace_low = center - size / 2
         #: upper corner of the workspace (world x, y)
         self.workspace_high = center + size / 2
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: OffscreenCamera | None = None
         self._goal_image = np.zeros((self.image_size, self.image_size, 3), dtype=np.uint8)
         initial_qpos = {
             "robot0:slide0": 0.405,
@@ -282,19 +208,10 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         image_space = spaces.Box(0, 255, shape=(self.image_size, self.image_size, 3), dtype=np.uint8)
-        # bounded by the table top, which the puck cannot leave (the hand is clipped to the workspace)
-        table_low, table_high = self._table_xy_range
-        state_low = np.concatenate([self.workspace_low - 0.01, table_low]).astype(np.float32)
-        state_high = np.concatenate([self.workspace_high + 0.01, table_high]).astype(np.float32)
-        state_space = spaces.Box(state_low, state_high, dtype=np.float32)
+        state_space = goal_state_space(self.workspace_low, self.workspace_high, self._table_xy_range)
+        image_keys, state_keys = ("observation", *self.goal_image_keys), self.goal_state_keys
         self.observation_space = spaces.Dict(
-            {
-                "observation": image_space,
-                "achieved_goal": image_space,
-                "desired_goal": image_space,
-                "achieved_goal_state": state_space,
-                "desired_goal_state": state_space,
-            }
+            {**dict.fromkeys(image_keys, image_space), **dict.fromkeys(state_keys, state_space)}
         )
         self.goal = np.zeros(4)
         EzPickle.__init__(
@@ -311,56 +228,10 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         )
 
     # ------------------------------------------------------------------ model
-    def _build_model(self) -> mujoco.MjModel:
-        """Fetch's push.xml with the block made a puck and a top-down camera added."""
-        spec = mujoco.MjSpec.from_file(self.fullpath)
-        puck = spec.geom("object0")
-        puck.type = mujoco.mjtGeom.mjGEOM_CYLINDER
-        puck.size = [PUCK_RADIUS, PUCK_HALF_HEIGHT, 0.0]
-        puck.material = ""
-        puck.rgba = PUCK_RGBA
-        # the mocap's translucent 1 m axis geoms would cross the images
-        for geom in spec.body("robot0:mocap").geoms:
-            geom.group = HIDDEN_GROUP
-        for geom in spec.geoms:
-            if geom.name in FINGER_GEOMS:
-                geom.rgba = FINGER_RGBA
-            elif geom.parent.name.startswith("robot0:") and geom.parent.name != "robot0:mocap":
-                geom.group = ARM_GROUP
-        grip = spec.site("robot0:grip")
-        grip.parent.add_site(
-            name="pixel_push:hand",
-            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-            size=[HAND_MARKER_RADIUS, HAND_MARKER_HALF_HEIGHT, 0.0],
-            pos=grip.pos,
-            quat=[np.sqrt(0.5), 0.0, np.sqrt(0.5), 0.0],  # site z along the gripper link's x, pointing down
-            rgba=FINGER_RGBA,
-            group=HAND_MARKER_GROUP,
-        )
-        table = spec.body("table0")
-        self._table_top = float(table.pos[2] + table.geoms[0].size[2])
-        table_half = np.asarray(table.geoms[0].size[:2])
-        self._table_xy_range = (table.pos[:2] - table_half, table.pos[:2] + table_half)
-        camera = spec.worldbody.add_camera()
-        camera.name = CAMERA_NAME
-        camera.pos = [*WORKSPACE_CENTER, self._table_top + 1.0]
-        # camera x (image right) = world +y, camera y (image up) = world -x: the robot at the top
-        camera.quat = [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)]
-        camera.proj = mujoco.mjtProjection.mjPROJ_ORTHOGRAPHIC
-        camera.fovy = CAMERA_VIEW  # orthographic cameras: the vertical extent, in metres
-        model = spec.compile()
-        # rendering for speed: shadows and 4x multisampling make frames ~20x slower (Mesa EGL, 84 px)
-        model.vis.quality.shadowsize = 0
-        model.vis.quality.offsamples = 0
-        # light0 (directional, from above) alone: with the headlight the white table saturates
-        model.vis.headlight.active = 0
-        model.vis.global_.offwidth = max(self.width, self.image_size)
-        model.vis.global_.offheight = max(self.height, self.image_size)
-        return model
-
     def _initialize_simulation(self) -> None:
         """MujocoRobotEnv's set-up on the edited model (see ``MujocoRobotEnv._initialize_simulation``)."""
-        self.model = self._build_model()
+        scene = build_push_scene(self.fullpath, self.image_size, self.width, self.height)
+        self.model, self._table_top, self._table_xy_range = scene
         self.data = self._mujoco.MjData(self.model)
         self._model_names = self._utils.MujocoModelNames(self.model)
         self._puck_qpos = self.model.jnt_qposadr[self.model.joint("object0:joint").id]
@@ -376,27 +247,8 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         self.initial_qvel = np.copy(self.data.qvel)
         #: height (world z) at which the controller holds the hand: the puck's centre height
         self.hand_height = self._table_top + PUCK_HALF_HEIGHT
-        self._make_renderer()
-
-    def _make_renderer(self) -> None:
-        try:
-            with headless_gl_backend():
-                renderer = mujoco.Renderer(self.model, height=self.image_size, width=self.image_size)
-        except (mujoco.FatalError, ImportError, RuntimeError) as error:
-            raise RuntimeError(
-                f"FetchPixelPushEnv cannot render offscreen ({error}). Headless Linux: install EGL (e.g. Mesa's "
-                "libegl1) and run with MUJOCO_GL=egl, or MUJOCO_GL=osmesa, set before mujoco is imported."
-            ) from error
-        scene = renderer.scene
-        for flag in ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_HAZE"):
-            scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0
-        self._scene_option = mujoco.MjvOption()
-        self._scene_option.geomgroup[HIDDEN_GROUP] = 0
-        self._scene_option.geomgroup[ARM_GROUP] = int(self.show_arm)
-        self._scene_option.sitegroup[:] = 0
-        self._scene_option.sitegroup[HAND_MARKER_GROUP] = 1
-        self._renderer = renderer
-        _close_at_exit(renderer)
+        scene_option = image_scene_option(self.show_arm)
+        self._renderer = OffscreenCamera(self.model, self._camera, self.image_size, scene_option, "FetchPixelPushEnv")
 
     # ------------------------------------------------------------------ state
     @property
@@ -459,8 +311,7 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         """Image (H, W, 3) uint8 of the current configuration from the top-down camera."""
         if self._renderer is None:
             raise RuntimeError("The env is closed.")
-        self._renderer.update_scene(self.data, camera=self._camera, scene_option=self._scene_option)
-        return self._renderer.render()
+        return self._renderer.render(self.data)
 
     def render_goal_image(self, goal_state: np.ndarray) -> np.ndarray:
         """
@@ -481,26 +332,12 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
             self.set_sim_state(saved)
 
     # ------------------------------------------------------------------ sampling
-    def _sample_pair(self) -> np.ndarray:
-        """Hand xy and puck xy uniform in the workspace, at least ``min_hand_puck_distance`` apart."""
-        for _ in range(self.max_sampling_tries):
-            hand, puck = self.np_random.uniform(self.workspace_low, self.workspace_high, size=(2, 2))
-            if np.linalg.norm(hand - puck) >= self.min_hand_puck_distance:
-                return np.concatenate([hand, puck])
-        raise RuntimeError(f"No non-overlapping hand and puck positions in {self.max_sampling_tries} tries.")
-
-    def _check_state(self, state: Any, name: str) -> np.ndarray:
-        state = np.asarray(state, dtype=np.float64)
-        if state.shape != (4,):
-            raise ValueError(f"{name} must be [hand_x, hand_y, puck_x, puck_y], got shape {state.shape}.")
-        xy = state.reshape(2, 2)
-        if np.any(xy < self.workspace_low - 1e-9) or np.any(xy > self.workspace_high + 1e-9):
-            raise ValueError(f"{name} {state} is outside the workspace {self.workspace_low} - {self.workspace_high}.")
-        if np.linalg.norm(xy[0] - xy[1]) < self.min_hand_puck_distance:
-            raise ValueError(
-                f"{name} {state}: hand and puck closer than min_hand_puck_distance={self.min_hand_puck_distance}."
-            )
-        return state
+    def _start_or_goal(self, options: dict[str, Any], key: str) -> np.ndarray:
+        """``options[key]`` checked, else a hand and puck drawn uniform in the workspace, apart."""
+        low, high, apart = self.workspace_low, self.workspace_high, self.min_hand_puck_distance
+        if key in options:
+            return check_goal_state(options[key], key, low, high, apart)
+        return sample_hand_puck(self.np_random, low, high, apart, self.max_sampling_tries)
 
     # ------------------------------------------------------------------ gymnasium API
     def _get_obs(self) -> dict[str, np.ndarray]:
@@ -516,18 +353,8 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
 
     def _get_info(self, obs: dict[str, np.ndarray]) -> dict[str, Any]:
         # from the float32 states of the observation, as compute_reward sees them (same success at the boundary)
-        achieved, desired = (obs[key].astype(np.float64) for key in self.goal_state_keys)
-        hand_distance = float(np.linalg.norm(achieved[:2] - desired[:2]))
-        puck_distance = float(np.linalg.norm(achieved[2:] - desired[2:]))
-        hand_success = hand_distance <= self.distance_threshold
-        puck_success = puck_distance <= self.distance_threshold
-        return {
-            "is_success": hand_success and puck_success,
-            "hand_distance": hand_distance,
-            "puck_distance": puck_distance,
-            "hand_success": hand_success,
-            "puck_success": puck_success,
-        }
+        achieved, desired = (obs[key] for key in self.goal_state_keys)
+        return success_info(achieved, desired, self.distance_threshold)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict[str, np.ndarray], dict]:
         """
@@ -541,8 +368,8 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         """
         GoalEnv.reset(self, seed=seed)  # seeding and observation-space checks (not Fetch's reset)
         options = options or {}
-        start = self._check_state(options["start_state"], "start_state") if "start_state" in options else self._sample_pair()
-        goal = self._check_state(options["goal_state"], "goal_state") if "goal_state" in options else self._sample_pair()
+        start = self._start_or_goal(options, "start_state")
+        goal = self._start_or_goal(options, "goal_state")
         mujoco.mj_resetData(self.model, self.data)
         self.data.time = self.initial_time
         self.data.qpos[:] = self.initial_qpos
@@ -582,19 +409,6 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         truncated = bool(self.compute_truncated(achieved, desired, info))
         return obs, reward, terminated, truncated, info
 
-    @staticmethod
-    def _goal_states(achieved_goal: Any, desired_goal: Any) -> tuple[np.ndarray, np.ndarray]:
-        achieved_goal, desired_goal = np.asarray(achieved_goal), np.asarray(desired_goal)
-        for goal in (achieved_goal, desired_goal):
-            if goal.ndim > 2 or goal.ndim == 0 or goal.shape[-1] != 4:
-                raise TypeError(
-                    f"compute_reward needs the paired goal states ('achieved_goal_state', 'desired_goal_state': "
-                    f"[hand_x, hand_y, puck_x, puck_y], shape (4,) or (n, 4)), got an array of shape {goal.shape}: "
-                    "positions cannot be read from pixels, so goal images cannot be scored. Relabel with the "
-                    "observation keys in env.unwrapped.goal_state_keys."
-                )
-        return achieved_goal.astype(np.float64), desired_goal.astype(np.float64)
-
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """
         -1 unless both the hand and the puck are within ``distance_threshold`` (xy) of their goals, 0 then.
@@ -605,7 +419,7 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         :return: rewards, shape () or (n,), float64
         :raises TypeError: for goal images (or anything whose last dimension is not 4)
         """
-        achieved, desired = self._goal_states(achieved_goal, desired_goal)
+        achieved, desired = as_goal_states(achieved_goal, desired_goal)
         hand = np.linalg.norm(achieved[..., :2] - desired[..., :2], axis=-1) <= self.distance_threshold
         puck = np.linalg.norm(achieved[..., 2:] - desired[..., 2:], axis=-1) <= self.distance_threshold
         return (hand & puck).astype(np.float64) - 1.0
@@ -632,7 +446,7 @@ class FetchPixelPushEnv(MujocoFetchEnv, EzPickle):
         :param info: ignored
         :return: False, or a False array of shape (n,) for batches
         """
-        achieved, _ = self._goal_states(achieved_goal, desired_goal)
+        achieved, _ = as_goal_states(achieved_goal, desired_goal)
         return False if achieved.ndim == 1 else np.zeros(achieved.shape[0], dtype=bool)
 
     def _render_callback(self) -> None:
