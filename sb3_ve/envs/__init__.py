@@ -19,8 +19,11 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
   LEAP: ``sb3_ve/AntULong-v0``, ``sb3_ve/AntFgMed-Hardest-v0``, ...) on current MuJoCo;
 * :mod:`sb3_ve.envs.reacher`: :class:`Reacher7DoFEnv` on gymnasium's Pusher arm;
 * :mod:`sb3_ve.envs.pixel_push`: :class:`FetchPixelPushEnv`, image-based pushing (the paper's Sawyer
-  push task) on gymnasium-robotics' Fetch arm. Imported first: on Linux it sets ``MUJOCO_GL=egl``
-  (headless offscreen rendering) unless already set, which only works before mujoco is imported;
+  push task) on gymnasium-robotics' Fetch arm; its MuJoCo scene in :mod:`sb3_ve.envs.pixel_push_scene`
+  and its paired goal states in :mod:`sb3_ve.envs.pixel_push_goals`;
+* :mod:`sb3_ve.envs.offscreen`: :class:`~sb3_ve.envs.offscreen.OffscreenCamera`, offscreen images with
+  ``mujoco.Renderer``. Imported first: on a headless Linux machine it sets ``MUJOCO_GL=egl`` unless
+  already set, which only works before mujoco is imported;
 * :mod:`sb3_ve.envs.wrappers`: :class:`MinusOneRewardWrapper` (1/0 sparse rewards to -1/0) and
   :class:`GoalMethodsWrapper` (``compute_reward`` on the outermost wrapper).
 """
@@ -29,7 +32,10 @@ Importing this module registers the gymnasium ids listed in :mod:`sb3_ve.envs.re
 from sb3_ve.envs import _notices  # noqa: F401
 
 # isort: split
-# first: it sets MUJOCO_GL=egl on Linux (unless set) before anything imports mujoco, which reads it once
+# first: it sets MUJOCO_GL=egl on headless Linux (unless set) before anything imports mujoco, which reads it once
+from sb3_ve.envs import offscreen  # noqa: F401
+
+# isort: split
 from sb3_ve.envs.pixel_push import FetchPixelPushEnv
 
 # isort: split
