@@ -20,6 +20,7 @@ from sb3_ve.envs import MinusOneRewardWrapper
 from sb3_ve.vesac.extractors import TaskRepresentation
 from sb3_ve.vesac.imitation import gaussian_kl, reverse_mixture_kl
 from sb3_ve.vesac.planner import PlannerConfig
+from sb3_ve.vesac.subgoal_sampling import hindsight_subgoals, trajectory_subgoal_candidates
 from sb3_ve.vesac.vesac import MOVED_PARAMETERS, nest_moved_parameters, soft_update
 
 gym.register_envs(gymnasium_robotics)
@@ -286,7 +287,7 @@ def test_trajectory_candidates_are_the_buffer_states_plus_random_ones():
     candidates, valid = model.planner.candidates(model.replay_buffer, sources, None)
     assert candidates.shape == (16, 2 + 3, 1, model.subgoal_net.state_dim)
     np.random.seed(5)
-    states, traj_valid = model.replay_buffer.trajectory_subgoal_candidates(sources, 1)
+    states, traj_valid = trajectory_subgoal_candidates(model.replay_buffer, sources, 1)
     expected = th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
     th.testing.assert_close(candidates[:, :2], expected)
     np.testing.assert_array_equal(valid[:, :2].numpy(), traj_valid)
@@ -368,7 +369,7 @@ def test_hindsight_objective_regresses_on_path_midpoints_without_values(monkeypa
     monkeypatch.setattr(model.planner, "sequence_cost", no_values)
     monkeypatch.setattr(model.planner, "distance", no_values)
     loss, stats = model.planner.loss(task, mean, log_std, sources, model.replay_buffer, None)
-    states, has_path = model.replay_buffer.hindsight_subgoals(sources, 1)
+    states, has_path = hindsight_subgoals(model.replay_buffer, sources, 1)
     targets = th.cat([states["observation"], states["achieved_goal"]], dim=-1).float()
     rows = th.as_tensor(has_path)
     expected = -th.distributions.Normal(mean[rows], log_std[rows].exp()).log_prob(targets[rows]).sum(dim=(1, 2)).mean()

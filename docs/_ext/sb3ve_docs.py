@@ -1,7 +1,7 @@
 """
 Local Sphinx extension of the sb3-ve docs.
 
-* ``{source}`` role (``:source:`` in reST): ``{source}`sb3_ve.vesac.vesac.VESAC._subgoal_loss``` renders
+* ``{source}`` role (``:source:`` in reST): ``{source}`sb3_ve.vesac.planner.SubgoalPlanner.loss``` renders
   a cross-reference to the object and the file and line range that implement it, computed from the
   code at build time, so the "Method" page never cites stale line numbers. ``object@marker``
   narrows the range to the block of ``object`` that starts at the line containing ``marker`` and
@@ -118,7 +118,7 @@ def source_role(name: str, rawtext: str, text: str, lineno: int, inliner: Any, o
         return [inliner.problematic(rawtext, rawtext, message)], [message]
     env = inliner.document.settings.env
     module_name, _ = resolve_object(target)
-    title = target[len(module_name) + 1 :] or target  # "VESAC._subgoal_loss" for sb3_ve.vesac.vesac.VESAC._subgoal_loss
+    title = target[len(module_name) + 1 :] or target  # "SubgoalPlanner.loss" for sb3_ve.vesac.planner.SubgoalPlanner.loss
     xref_role = env.get_domain("py").role("obj")
     xref_nodes, messages = xref_role("py:obj", rawtext, f"{title} <{target}>", lineno, inliner, {}, [])
     span = f"line {first}" if first == last else f"lines {first}\N{EN DASH}{last}"

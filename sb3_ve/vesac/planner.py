@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_ve.buffers import BatchSources, VirtualExperienceReplayBuffer
 from sb3_ve.vesac.extractors import TaskRepresentation
 from sb3_ve.vesac.policies import VESACPolicy
+from sb3_ve.vesac.subgoal_sampling import hindsight_subgoals, sample_states, trajectory_subgoal_candidates
 
 #: where pi^h's AWR targets (Eq. 8) come from: the rows' trajectories plus random states, or random states only
 SUBGOAL_CANDIDATES = ("trajectory", "random")
@@ -72,7 +73,7 @@ class PlannerConfig:
 
     :param subgoal_candidates: the AWR targets of pi^h (Eq. 8), scored by the cost d; the cheapest is the target.
         ``"trajectory"`` (the authors'): states of the rows' own trajectories, from
-        :meth:`~sb3_ve.buffers.VirtualExperienceReplayBuffer.trajectory_subgoal_candidates` (a state between s and g
+        :func:`~sb3_ve.vesac.subgoal_sampling.trajectory_subgoal_candidates` (a state between s and g
         for HER rows, a state between s and the episode's end for real rows, one of the row's and one of the goal's
         episode for virtual rows), plus ``n_subgoal_candidates`` random buffer states; ``"random"``: only
         ``n_subgoal_candidates`` random buffer states
@@ -97,7 +98,7 @@ class PlannerConfig:
     :param subgoal_objective: what trains pi^h. ``"awr"``: the paper's Eq. 8, with the candidates, baseline and
         weighting above; ``"hindsight"``: the log-likelihood of the states that split the path an episode actually
         travelled from s to its HER goal into k + 1 equal stretches of time (the temporal midpoint for k = 1,
-        :meth:`~sb3_ve.buffers.VirtualExperienceReplayBuffer.hindsight_subgoals`), on the actual rows, with no value
+        :func:`~sb3_ve.vesac.subgoal_sampling.hindsight_subgoals`), on the actual rows, with no value
         evaluation: these subgoals go around walls even while the critic's distances still follow straight lines
     """
 
@@ -224,7 +225,7 @@ class SubgoalPlanner:
     @th.no_grad()
     def buffer_states(self, buffer: VirtualExperienceReplayBuffer, n: int, env: VecNormalize | None) -> th.Tensor:
         """n random buffer states as subgoals: their state representations (n, state_dim)."""
-        return self.policy.represent_states(buffer.sample_states(n, env=env))
+        return self.policy.represent_states(sample_states(buffer, n, env=env))
 
     @th.no_grad()
     def candidates(
@@ -242,7 +243,7 @@ class SubgoalPlanner:
         device = self.policy.device
         parts, masks = [], []
         if self.config.subgoal_candidates == "trajectory":
-            states, valid = buffer.trajectory_subgoal_candidates(sources, k, env=env)
+            states, valid = trajectory_subgoal_candidates(buffer, sources, k, env=env)
             n_slots = valid.shape[1]
             flat = {key: value.reshape(n * n_slots * k, *value.shape[3:]) for key, value in states.items()}
             parts.append(self.policy.represent_states(flat).view(n, n_slots, k, -1))
@@ -312,9 +313,9 @@ class SubgoalPlanner:
         """
         Hindsight subgoal regression: -mean log pi^h(sg* | s, g) over the actual rows, sg* the states that split the
         travelled path from s to g into k + 1 equal stretches of time
-        (:meth:`~sb3_ve.buffers.VirtualExperienceReplayBuffer.hindsight_subgoals`). Zero without actual rows.
+        (:func:`~sb3_ve.vesac.subgoal_sampling.hindsight_subgoals`). Zero without actual rows.
         """
-        states, has_path = buffer.hindsight_subgoals(sources, self.n_subgoals, env=env)
+        states, has_path = hindsight_subgoals(buffer, sources, self.n_subgoals, env=env)
         if not has_path.any():
             return th.zeros((), device=subgoal_mean.device)
         n, k = subgoal_mean.shape[:2]
