@@ -143,16 +143,22 @@ def check_replay_buffer_kwargs(buffer_class: type, kwargs: Mapping[str, Any], or
     :param buffer_class: the buffer class (``replay_buffer_class``, once RL Zoo has evaluated it)
     :param kwargs: its keyword arguments (``replay_buffer_kwargs``)
     :param origin: where they came from, for the message
-    :raises HyperparameterError: for every name the constructor does not take (none when it takes ``**kwargs``)
+    :raises HyperparameterError: for every name the constructor does not take (none when it takes ``**kwargs``,
+        unless the class only refuses them and says why with ``removed_argument_message``)
     """
     arguments, _, takes_kwargs = constructor_arguments(buffer_class)
+    refusal = getattr(buffer_class, "removed_argument_message", None)  # **kwargs that only refuse names
+    takes_kwargs = takes_kwargs and refusal is None
     valid = [name for name in arguments if name not in _INTERNAL_ARGUMENTS]
-    problems = [
-        f"unknown replay_buffer_kwargs key {name!r} (from {origin}) for {_class_path(buffer_class)}: "
-        f"{_suggestion(name, valid)}"
-        for name in kwargs
-        if name not in arguments and not takes_kwargs
-    ]
+    problems = []
+    for name in kwargs:
+        if refusal is not None and refusal(name, kwargs[name]) is not None:
+            problems.append(f"{refusal(name, kwargs[name])} (from {origin})")
+        elif name not in arguments and not takes_kwargs:
+            problems.append(
+                f"unknown replay_buffer_kwargs key {name!r} (from {origin}) for {_class_path(buffer_class)}: "
+                f"{_suggestion(name, valid)}"
+            )
     if problems:
         raise HyperparameterError("\n".join(problems) + f"\nValid keys: {', '.join(valid)}.")
 

@@ -28,11 +28,19 @@ REMOVED_ARGUMENTS = {
 }
 
 
+def removed_argument_message(name: str, value: Any) -> str | None:
+    """Why the buffer refuses ``name`` if sb3-ve 0.2 removed it (:data:`REMOVED_ARGUMENTS`); None for any other name."""
+    if name in REMOVED_ARGUMENTS:
+        return f"VirtualExperienceReplayBuffer: {name} was removed in sb3-ve 0.2: {REMOVED_ARGUMENTS[name]}."
+    return None
+
+
 def refuse_removed(removed: dict[str, Any]) -> None:
     """Refuse the keyword arguments the buffer does not take, with the reason for those sb3-ve 0.2 removed."""
-    for name in removed:
-        if name in REMOVED_ARGUMENTS:
-            raise TypeError(f"VirtualExperienceReplayBuffer: {name} was removed in sb3-ve 0.2: {REMOVED_ARGUMENTS[name]}.")
+    for name, value in removed.items():
+        message = removed_argument_message(name, value)
+        if message is not None:
+            raise TypeError(message)
     if removed:
         raise TypeError(f"VirtualExperienceReplayBuffer got unexpected keyword argument(s) {sorted(removed)}.")
 

@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 
-from sb3_ve.buffers.arguments import batch_shares, check_counts, check_options, refuse_removed
+from sb3_ve.buffers.arguments import batch_shares, check_counts, check_options, refuse_removed, removed_argument_message
 from sb3_ve.buffers.curriculum import TaskDensityCurriculum
 from sb3_ve.buffers.files import check_env_matches
 from sb3_ve.buffers.goal_spaces import (
@@ -146,6 +146,9 @@ class VirtualExperienceReplayBuffer(HerReplayBuffer):
     :param removed: Only to refuse, with the reason, an argument that sb3-ve 0.2 removed
         (:data:`~sb3_ve.buffers.arguments.REMOVED_ARGUMENTS`); any other unknown keyword is a ``TypeError`` as usual
     """
+
+    #: the constructor's ``**removed`` only refuses names: this explains each (RL Zoo's checks read it)
+    removed_argument_message = staticmethod(removed_argument_message)
 
     def __init__(
         self,
