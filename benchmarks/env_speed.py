@@ -14,7 +14,7 @@ episode ends; a step therefore includes its share of resets. Base and sb3-ve env
 alternating blocks of 200 steps (``--steps * --repeats`` steps each in all), so that both see the
 same machine load; ``steps/s`` are medians over blocks and ``overhead`` is the median over block
 pairs of the sb3-ve env's extra time per step (task sampling, full-state goals,
-``MinusOneRewardWrapper``) relative to the base. The issue's budget is 20 %.
+``MinusOneRewardWrapper``) relative to the base. The budget is 20 %.
 
 By default the point mass runs on every maze (xy and full-state goals) and the Ant on the U-maze;
 ``--all`` times every registered ``-v0`` id (the ``-v1`` ids repeat each action, so their steps are not

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU checks of issue 13, for a session with a CUDA machine for a few minutes (under 8 minutes in all):
+# The GPU checks, for a session with a CUDA machine for a few minutes (under 8 minutes in all):
 #
 #   1. the tests that need CUDA (tests/test_cuda.py: buffer tensors, density flow, subgoal candidates,
 #      VESAC learning, save/load on cuda and onto the CPU), at most 2 minutes;

@@ -1,5 +1,5 @@
 """
-Where the subgoal planner's error comes from (issue 11): the critic's distances, or pi^h's fit to its targets.
+Where the subgoal planner's error comes from: the critic's distances, or pi^h's fit to its targets.
 
 Usage::
 

@@ -115,8 +115,7 @@ def real_nvp_log_prob(flow: Flow, inputs: th.Tensor) -> th.Tensor:
     :class:`BoundedAffineCouplingTransform`, their residual networks, the standard normal base), but
     the alternating masks are used as two halves of the input (the even and the odd coordinates), so
     that no layer gathers or scatters coordinates, and ``log scale`` enters the log-determinant
-    directly. At the task-density model's sizes (4-d features, width 32) a call costs about as much as
-    its number of tensor operations, so this halves the curriculum's scoring time (issue 12).
+    directly, in about half the tensor operations (the docs' Method page has the measured saving).
     Gradients flow as through ``flow.log_prob``; the tests check both against nflows.
 
     :param flow: a flow of :func:`build_real_nvp` (affine couplings with alternating masks, the first

@@ -1,5 +1,5 @@
 """
-device="cuda" end to end (issue 13): the buffer's tensors, the density flow, the subgoal candidates,
+device="cuda" end to end: the buffer's tensors, the density flow, the subgoal candidates,
 VESAC learning, save/load on the GPU, and loading a GPU model and buffer onto the CPU.
 
 Skipped without CUDA. ``SB3_VE_TEST_DEVICE=cpu`` runs the same tests on the CPU (``benchmarks/gpu.sh``'s

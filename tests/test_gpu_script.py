@@ -1,4 +1,4 @@
-"""benchmarks/gpu.sh, the GPU path of issue 13: its syntax, its refusal without CUDA, and its DEVICE=cpu dry run."""
+"""benchmarks/gpu.sh, the GPU path: its syntax, its refusal without CUDA, and its DEVICE=cpu dry run."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """
-VirtualExperienceReplayBuffer as a drop-in for SB3's HerReplayBuffer (issue 14): every goal space
+VirtualExperienceReplayBuffer as a drop-in for SB3's HerReplayBuffer: every goal space
 and algorithm that HER takes, SB3's own HER env (BitFlippingEnv), save/load, bad files.
 """
 

@@ -1,4 +1,4 @@
-"""benchmarks/planner_bottleneck.py (issue 11): its errors are the oracle errors of the subgoals it names; its result file."""
+"""benchmarks/planner_bottleneck.py: its errors are the oracle errors of the subgoals it names; its result file."""
 
 from __future__ import annotations
 

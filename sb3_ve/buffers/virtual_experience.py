@@ -87,9 +87,7 @@ class BatchSources(NamedTuple):
 
 class VirtualExperienceReplayBuffer(HerReplayBuffer):
     """
-    Replay buffer with actual (HER) and virtual goals and a task-density curriculum.
-
-    Paper: Goal-Conditioned Reinforcement Learning with Virtual Experiences, §4.1 (Eq. 5), App. A.
+    Replay buffer with actual (HER) and virtual goals (paper §4.1, Eq. 5) and a task-density curriculum (App. A).
 
     Row composition of a batch of size B: ``int(virtual_fraction * B)`` virtual-goal rows,
     ``int((actual_fraction + virtual_fraction) * B)`` relabeled rows in all, the rest real.
