@@ -76,6 +76,12 @@ def test_suites_build_their_matrices():
     assert all(spec.eval_freq == 50 and spec.hyperparams["n_timesteps"] == 100 for spec in specs.values())
     smoke = build_matrix(get_suite("smoke"), timesteps=123)
     assert {spec.timesteps for spec in smoke} == {123} and all(s.hyperparams["n_timesteps"] == 123 for s in smoke)
+    # policy_kwargs merge key by key: the suite's net_arch for all, its subgoal_net_arch for VESAC, the file's pi^h rate
+    for spec in smoke:
+        expected = {"net_arch": [32, 32]}
+        if spec.algo == "vesac":
+            expected.update(subgoal_net_arch=[32, 32], subgoal_learning_rate=1e-4)
+        assert spec.hyperparams["policy_kwargs"] == expected, spec.method
     assert {spec.key for spec in smoke} >= {"runs/sb3_ve-PointMaze-U-v0/ve/seed_1"}
 
 
@@ -116,10 +122,13 @@ def test_target_rate_switch_has_its_baseline_with_the_same_tau():
         _assert_differs_only_in(specs[method], specs[plain], "tau")
     assert ("ve_tau02", "sac_her_tau02") in get_suite("planner-u").ratios
     # ve_critic_tau02: the critics' tau of ve_tau02, the prior's of ve
-    assert specs["ve_critic_tau02"].hyperparams["tau"] == 0.02 and specs["ve_critic_tau02"].hyperparams["prior_tau"] == 0.005
+    critic_tau02 = specs["ve_critic_tau02"].hyperparams
+    assert critic_tau02["tau"] == 0.02 and critic_tau02["imitation_kwargs"] == {"prior_tau": 0.005}
     # ve_oracle_critic_tau02: ve_critic_tau02's rates with ve_oracle's subgoals (is the oracle's slow start the prior's?)
-    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_critic_tau02"], "subgoal_source")
-    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_oracle"], "tau", "prior_tau")
+    assert specs["ve_oracle_critic_tau02"].hyperparams["imitation_kwargs"] == {"subgoal_source": "oracle", "prior_tau": 0.005}
+    assert specs["ve_oracle"].hyperparams["imitation_kwargs"] == {"subgoal_source": "oracle"}
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_critic_tau02"], "imitation_kwargs")
+    _assert_differs_only_in(specs["ve_oracle_critic_tau02"], specs["ve_oracle"], "tau", "imitation_kwargs")
     # planner-s measures the same pair on S, next to ve (the paper's tau) and ve_v01
     s_specs = {spec.method: spec for spec in build_matrix(get_suite("planner-s"), seeds=[0])}
     assert set(s_specs) == {"ve", "ve_v01", "ve_tau02", "sac_her_tau02"}

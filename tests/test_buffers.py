@@ -19,8 +19,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from stable_baselines3.her import HerReplayBuffer
 from test_her_dropin import GridGoalEnv
 
-from sb3_ve import VirtualExperienceLoggerCallback, VirtualExperienceReplayBuffer
+from sb3_ve import VirtualExperienceReplayBuffer
+from sb3_ve.callbacks import VirtualExperienceLoggerCallback
 from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.vesac.subgoal_sampling import sample_states
 
 # IdGoalEnv's episodes last MAX_STEPS steps; N_STEPS leaves episodes 0..6 finished and episode 7 unfinished.
 MAX_STEPS = 10
@@ -242,6 +244,15 @@ def test_two_finished_episodes_suffice_for_all_virtual_rows(filled_id_buffer):
         (dict(virtual_fraction=0.5, actual_fraction=0.7), r"actual_fraction \+ virtual_fraction = 1.2 > 1"),
         (dict(virtual_fraction=0.9), r"virtual_fraction=0.9 exceeds the relabeled share"),
         (dict(n_candidates=0), r"n_candidates must be >= 1"),
+        (dict(n_candidates=2.5), r"n_candidates must be >= 1, an integer"),
+        (dict(buffer_size=0), r"buffer_size must be >= 1"),
+        (dict(n_sampled_goal=0), r"n_sampled_goal must be >= 1"),
+        (dict(density_batch_size=0), r"density_batch_size must be >= 1"),
+        (dict(density_fifo_size=0), r"density_fifo_size must be >= 1"),
+        (dict(density_train_freq=0), r"density_train_freq must be >= 1"),
+        (dict(density_warmup_updates=-1), r"density_warmup_updates must be >= 0"),
+        (dict(density_learning_rate=0.0), r"density_learning_rate must be > 0"),
+        (dict(density_scored_fraction=1.5), r"density_scored_fraction must be in \[0, 1\]"),
         (dict(density_band=(0.5, 0.5)), r"density_band"),
         (dict(density_band=(1.2, 0.8)), r"density_band"),
         (dict(density_band=(-0.1, 1.0)), r"density_band"),
@@ -281,6 +292,23 @@ def test_fraction_errors_name_a_fix_that_works(id_vec_env, kwargs):
     lower = re.search(r"Lower virtual_fraction to at most ([0-9.]+)", message)
     if lower is not None:  # actual_fraction=None: HER's relabeled share caps virtual_fraction
         assert make_buffer(id_vec_env(), **{**kwargs, "virtual_fraction": float(lower.group(1))}).actual_fraction == 0.0
+
+
+@pytest.mark.parametrize("steps", [1, 4])
+def test_density_gradient_steps_was_removed_with_its_reason(id_vec_env, steps):
+    """density_gradient_steps (one flow step per round in every run) is refused, naming the release and the reason."""
+    with pytest.raises(TypeError, match=r"density_gradient_steps was removed in sb3-ve 0\.2: .*one gradient step per"):
+        make_buffer(id_vec_env(), density_gradient_steps=steps)
+    with pytest.raises(TypeError, match=r"unexpected keyword argument\(s\) \['no_such_option'\]"):
+        make_buffer(id_vec_env(), no_such_option=1)
+
+
+def test_one_flow_step_every_density_train_freq_samples(filled_id_buffer):
+    """The flow takes exactly one gradient step per training round: n_updates = number of samples // train_freq."""
+    buffer, _ = filled_id_buffer(virtual_fraction=0.4, density_train_freq=3, density_batch_size=32)
+    for calls in range(1, 10):
+        buffer.sample(16)
+        assert buffer.density.n_updates == calls // 3
 
 
 def test_non_dict_observation_space_raises_type_error():
@@ -407,13 +435,13 @@ def test_density_filter_hand_computed(id_vec_env):
             [False, False, False, False],
         ]
     )
-    np.testing.assert_array_equal(buffer.density_filter(log_e, usable), expected)
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(log_e, usable), expected)
     # default usable = all
-    np.testing.assert_array_equal(buffer.density_filter(log_e[:2]), expected[:2])
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(log_e[:2]), expected[:2])
     # the band is the configured one
     wide = make_buffer(id_vec_env(), density_band=(0.5, 1.0))
-    np.testing.assert_array_equal(wide.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, True, False]])
-    np.testing.assert_array_equal(buffer.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, False, False]])
+    np.testing.assert_array_equal(wide.curriculum.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, True, False]])
+    np.testing.assert_array_equal(buffer.curriculum.density_filter(np.log([[1.0, 1.5, 3.5]])), [[False, False, False]])
 
 
 def _fake_log_density(features: np.ndarray) -> np.ndarray:
@@ -451,7 +479,7 @@ def test_density_choice_is_in_band_with_fake_density(filled_id_buffer, monkeypat
         virtual = row_slices(buffer, batch_size)[2]
         # scored rows are the batch's virtual rows, in order
         np.testing.assert_array_equal(features.reshape(-1, n_candidates, 4)[:, 0, :2], rows["obs_ag"][virtual])
-        result = chosen_in_band(features, log_e, rows["obs_dg"][virtual], buffer.density_band, n_candidates)
+        result = chosen_in_band(features, log_e, rows["obs_dg"][virtual], buffer.curriculum.band, n_candidates)
         has_band, chosen_ok, usable_ok = result.T
         assert np.all(chosen_ok[has_band]), "a virtual goal outside the band although an in-band candidate existed"
         assert np.all(usable_ok)
@@ -496,7 +524,7 @@ def test_density_choice_is_in_band_with_trained_flow(filled_id_buffer):
     rows = as_numpy(buffer.sample(128))
     features, log_e = calls[0]
     assert np.isfinite(log_e).all() and np.ptp(log_e) > 0.1  # the flow is not constant
-    result = chosen_in_band(features, log_e, rows["obs_dg"][row_slices(buffer, 128)[2]], buffer.density_band, n_candidates)
+    result = chosen_in_band(features, log_e, rows["obs_dg"][row_slices(buffer, 128)[2]], buffer.curriculum.band, n_candidates)
     has_band, chosen_ok, _ = result.T
     assert has_band.any()
     assert np.all(chosen_ok[has_band])
@@ -714,6 +742,57 @@ def test_load_with_truncate_last_trajectory_makes_open_episode_sampleable(tmp_pa
         model3.replay_buffer.sample(8)
 
 
+def legacy_state(buffer: VirtualExperienceReplayBuffer) -> dict:
+    """The pickled state of ``buffer`` in sb3-ve 0.1's layout: the curriculum's attributes on the buffer."""
+    state = buffer.__getstate__()
+    curriculum = state.pop("curriculum")
+    state.update(
+        density=curriculum.density,
+        density_band=curriculum.band,
+        n_candidates=curriculum.n_candidates,
+        density_scored_fraction=curriculum.scored_fraction,
+        task_feature_indices=curriculum.task_feature_indices,
+        goal_feature_fn=curriculum.goal_feature_fn,
+        _goal_shape=curriculum.goal_shape,
+        density_train_freq=curriculum.train_freq,
+        density_gradient_steps=1,
+        density_warmup_updates=curriculum.warmup_updates,
+        n_samples=curriculum.n_batches,
+        _density_losses=[],
+    )
+    return state
+
+
+@pytest.mark.filterwarnings("ignore:Virtual goals need a second finished episode")
+def test_buffer_pickled_by_sb3_ve_0_1_loads_its_curriculum_and_samples_identically():
+    """A 0.1 buffer (curriculum attributes on the buffer) loads with the same flow, B_l and schedule, and samples alike."""
+    model = make_sac()
+    model.learn(75)
+    buffer = model.replay_buffer
+    for _ in range(6):
+        buffer.sample(64)
+    state = legacy_state(buffer)
+    old = VirtualExperienceReplayBuffer.__new__(VirtualExperienceReplayBuffer)
+    old.__setstate__(pickle.loads(pickle.dumps(state)))
+    old.set_env(model.get_env())
+    assert old.curriculum.band == buffer.curriculum.band and old.curriculum.n_batches == buffer.curriculum.n_batches
+    np.testing.assert_array_equal(old.density.fifo.data, buffer.density.fifo.data)
+    for attr in ("density", "density_band", "n_samples", "density_train_freq", "_goal_shape"):
+        assert attr not in old.__dict__, attr
+    np.random.seed(3)
+    th.manual_seed(3)
+    a = buffer.sample(64)
+    np.random.seed(3)
+    th.manual_seed(3)
+    b = old.sample(64)
+    for key in a.observations:
+        assert th.equal(a.observations[key], b.observations[key])
+    assert th.equal(a.rewards, b.rewards)
+    state["density_gradient_steps"] = 2
+    with pytest.raises(ValueError, match=r"density_gradient_steps=2, which sb3-ve 0\.2 removed"):
+        VirtualExperienceReplayBuffer.__new__(VirtualExperienceReplayBuffer).__setstate__(state)
+
+
 def test_buffer_pickled_before_the_valid_index_cache_truncates_and_samples():
     """A buffer pickled without the valid-index cache's attributes (sb3-ve 0.1) truncates, stores and samples."""
     model = make_sac()
@@ -805,7 +884,7 @@ def test_sample_states_come_from_finished_episodes(filled_id_buffer):
     """sample_states draws next-observation states of finished episodes only."""
     buffer, _ = filled_id_buffer()
     np.random.seed(21)
-    states = buffer.sample_states(200)
+    states = sample_states(buffer, 200)
     assert set(states) == {"observation", "achieved_goal"}
     ag = states["achieved_goal"].numpy()
     assert set(ag[:, 0].astype(int)) <= FINISHED
@@ -918,7 +997,7 @@ def test_density_scored_fraction_scores_part_of_the_virtual_rows(filled_id_buffe
     rows = as_numpy(buffer.sample(100))
     _, _, virtual = row_slices(buffer, 100)
     assert scored == [20 * 8], "half of the 40 virtual rows, 8 candidates each"
-    assert buffer._stats["scored_rows"] == 20
+    assert buffer.curriculum.stats["scored_rows"] == 20
     assert np.all(rows["obs_dg"][virtual][:, 0] != rows["obs_ag"][virtual][:, 0]), "every virtual row keeps a virtual goal"
     with pytest.raises(ValueError, match="density_scored_fraction"):
         filled_id_buffer(density_scored_fraction=1.5)

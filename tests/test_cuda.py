@@ -1,5 +1,5 @@
 """
-device="cuda" end to end (issue 13): the buffer's tensors, the density flow, the subgoal candidates,
+device="cuda" end to end: the buffer's tensors, the density flow, the subgoal candidates,
 VESAC learning, save/load on the GPU, and loading a GPU model and buffer onto the CPU.
 
 Skipped without CUDA. ``SB3_VE_TEST_DEVICE=cpu`` runs the same tests on the CPU (``benchmarks/gpu.sh``'s
@@ -17,6 +17,7 @@ import torch as th
 
 import sb3_ve  # noqa: F401  (registers the env ids)
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
+from sb3_ve.vesac.subgoal_sampling import sample_states
 
 DEVICE = os.environ.get("SB3_VE_TEST_DEVICE", "cuda")
 pytestmark = pytest.mark.skipif(
@@ -45,8 +46,7 @@ def model() -> VESAC:
         batch_size=32,
         learning_starts=100,
         buffer_size=2_000,
-        policy_kwargs=dict(net_arch=[32, 32]),
-        subgoal_net_arch=[32, 32],
+        policy_kwargs=dict(net_arch=[32, 32], subgoal_net_arch=[32, 32]),
         n_subgoal_samples=2,
         device=DEVICE,
         seed=0,
@@ -64,7 +64,7 @@ def test_policy_and_buffer_tensors_on_the_device(model):
     batch = model.replay_buffer.sample(16)
     assert {_device_type(value) for value in batch.observations.values()} == {device}
     assert _device_type(batch.actions) == _device_type(batch.rewards) == device
-    states = model.replay_buffer.sample_states(8)
+    states = sample_states(model.replay_buffer, 8)
     assert {_device_type(value) for value in states.values()} == {device}
 
 
@@ -73,7 +73,7 @@ def test_density_flow_on_the_buffer_device(model):
     buffer = model.replay_buffer
     assert buffer.density.n_updates >= 2 and buffer.density_ready
     assert {p.device.type for p in buffer.density.flow.parameters()} == {buffer.device.type}
-    features = buffer.task_features(np.zeros((5, 2)), np.ones((5, 2)))
+    features = buffer.curriculum.task_features(np.zeros((5, 2)), np.ones((5, 2)))
     log_e = buffer.density.log_density(features)
     assert log_e.shape == (5,) and np.isfinite(log_e).all()
 
@@ -81,7 +81,7 @@ def test_density_flow_on_the_buffer_device(model):
 def test_subgoal_candidates_and_gradient_steps_on_the_device(model):
     """pi^h plans on the device, the candidate states are on it, and gradient steps run there."""
     device = th.device(DEVICE).type
-    candidates = model._buffer_states(12)
+    candidates = model.planner.buffer_states(model.replay_buffer, 12, None)
     assert candidates.shape[0] == 12 and _device_type(candidates) == device
     obs = _env().reset(seed=0)[0]
     obs_tensor, _ = model.policy.obs_to_tensor(obs)

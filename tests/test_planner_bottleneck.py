@@ -1,4 +1,4 @@
-"""benchmarks/planner_bottleneck.py (issue 11): its errors are the oracle errors of the subgoals it names; its result file."""
+"""benchmarks/planner_bottleneck.py: its errors are the oracle errors of the subgoals it names; its result file."""
 
 from __future__ import annotations
 
@@ -28,8 +28,7 @@ def saved_model(tmp_path_factory) -> Path:
     model = VESAC(
         "MultiInputPolicy",
         "sb3_ve/PointMaze-U-v0",
-        policy_kwargs=dict(net_arch=[16, 16]),
-        subgoal_net_arch=[16, 16],
+        policy_kwargs=dict(net_arch=[16, 16], subgoal_net_arch=[16, 16]),
         learning_starts=1000,
         seed=0,
     )

@@ -19,7 +19,7 @@ The paper's navigation tasks (§5.1, Fig. 3, App. F.3) on gymnasium-robotics' ma
   and ``desired_goal = [gx, gy, nominal observation at (gx, gy)]`` (see :class:`MazeOracle`).
   Success, reward and termination use the xy distance (the first two goal dims) only.
 * **oracle subgoals** (paper Fig. 7 right, App. D.1): :meth:`oracle_subgoal`, with the signature of
-  ``VESAC(subgoal_oracle=...)``.
+  ``VESAC(imitation_kwargs=dict(subgoal_oracle=...))``.
 
 :func:`waypoint_action` is a scripted point-mass controller along the shortest grid path (the
 measure of the episode lengths and control rate of the registered ids).
@@ -72,7 +72,7 @@ class MazeOracle:
     (the subgoal format of :class:`~sb3_ve.vesac.VESAC`) it is the agent at that xy in its nominal
     pose (:meth:`goal_observation`): ``[goal_observation(xy), goal_state(xy)]``.
 
-    Instances are callables with the signature of ``VESAC(subgoal_oracle=...)``; get one from an env
+    Instances are callables with the signature of ``VESAC(imitation_kwargs=dict(subgoal_oracle=...))``; get one from an env
     (``env.unwrapped.oracle``, or its method ``env.unwrapped.oracle_subgoal``) or from
     :func:`make_maze_oracle`.
 
@@ -131,7 +131,7 @@ class MazeOracle:
 
     def __call__(self, observations: dict[str, np.ndarray], desired_goal: np.ndarray) -> np.ndarray:
         """
-        Oracle subgoal states, one per row, for ``VESAC(subgoal_source="oracle", subgoal_oracle=...)``.
+        Oracle subgoal states, one per row, for ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=...))``.
 
         :param observations: dict with (at least) ``achieved_goal`` of shape (batch, goal_dim)
         :param desired_goal: goals, shape (batch, goal_dim)
@@ -365,7 +365,8 @@ class _MazeVEMixin:
     # ------------------------------------------------------------------ oracle
     def oracle_subgoal(self, observations: dict[str, np.ndarray], desired_goal: np.ndarray) -> np.ndarray:
         """
-        Oracle subgoal states for ``VESAC(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal)``.
+        Oracle subgoal states for
+        ``VESAC(imitation_kwargs=dict(subgoal_source="oracle", subgoal_oracle=env.unwrapped.oracle_subgoal))``.
 
         :param observations: dict with ``achieved_goal`` of shape (batch, goal_dim)
         :param desired_goal: goals, shape (batch, goal_dim)
