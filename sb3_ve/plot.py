@@ -418,7 +418,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     :param argv: command line without the program name (default: ``sys.argv[1:]``)
     """
-    import sb3_ve  # noqa: F401  (registers the env ids)
+    import sb3_ve.envs  # noqa: F401  (registers the env ids)
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -75,7 +75,7 @@ def build_matrix(
     """
     import gymnasium as gym
 
-    import sb3_ve  # noqa: F401  (registers the env ids)
+    import sb3_ve.envs  # noqa: F401  (registers the env ids)
 
     envs = tuple(envs or suite.envs)
     if methods is not None:
