@@ -279,6 +279,7 @@ def test_train_cli_writes_goal_evaluations(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- learning
+@pytest.mark.slow
 def test_gcsl_learns_pointmaze_u():
     """
     Budget: 6,000 env steps, batch 64, [64, 64] network, learning_starts 500, seed 0 (about 25-35 s on one core).

@@ -365,6 +365,7 @@ def test_flat_goal_features_of_each_space():
 
 
 # ---------------------------------------------------------------------------------------------- learning
+@pytest.mark.slow
 def test_dqn_with_ve_buffer_solves_bitflipping_15_bits():
     """
     DQN + VE buffer reaches the success that DQN + SB3's HerReplayBuffer reaches on BitFlippingEnv(n_bits=15).

@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import gymnasium_robotics
+import pytest
 
 from sb3_ve import VESAC, VirtualExperienceReplayBuffer
 from sb3_ve.envs import MinusOneRewardWrapper
@@ -17,6 +18,7 @@ def make_env() -> gym.Env:
     return MinusOneRewardWrapper(gym.make("PointMaze_UMaze-v3", maze_map=U_MAP, max_episode_steps=50))
 
 
+@pytest.mark.slow
 def test_vesac_learns_pointmaze_u():
     """
     Budget: 5,000 env steps, batch 64, [64, 64] networks, seed 0 (about a minute on one core).
