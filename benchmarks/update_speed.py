@@ -24,6 +24,7 @@ the rest is SAC's critic and actor updates, pi^h's forward and backward passes a
 from __future__ import annotations
 
 import argparse
+import copy
 import functools
 import json
 import time
@@ -39,6 +40,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_ve import VESAC
 from sb3_ve.benchmark.provenance import result_file_header
+from sb3_ve.benchmark.suites import METHODS
 from sb3_ve.envs import MinusOneRewardWrapper
 
 gym.register_envs(gymnasium_robotics)
@@ -46,18 +48,8 @@ gym.register_envs(gymnasium_robotics)
 #: VESAC configurations: keyword arguments of VESAC, ``replay_buffer_kwargs`` merged into the buffer's
 CONFIGS: dict[str, dict[str, Any]] = {
     "defaults": {},
-    "v0.1": {
-        "planner_kwargs": {
-            "subgoal_candidates": "random",
-            "n_subgoal_candidates": 4,
-            "subgoal_batch_size": None,
-            "subgoal_train_freq": 1,
-            "subgoal_weighting": "softmax",
-            "subgoal_baseline": "mean",
-        },
-        "n_subgoal_samples": 10,
-        "replay_buffer_kwargs": {"n_candidates": 64, "density_scored_fraction": 1.0, "density_train_freq": 8},
-    },
+    # sb3-ve 0.1's planner and costs: the benchmark's ve_v01 method
+    "v0.1": copy.deepcopy(dict(METHODS["ve_v01"].hyperparams)),
     "full_batch_subgoals": {"planner_kwargs": {"subgoal_batch_size": None}},
     "10_kl_samples": {"n_subgoal_samples": 10},
     "0_random_candidates": {"planner_kwargs": {"n_subgoal_candidates": 0}},
