@@ -31,14 +31,14 @@ export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTH
 if [ "$DEVICE" = "cpu" ]; then  # toy sizes: checks the script, not the GPU
     TESTS_TIMEOUT=300 SPEED_TIMEOUT=300 TRAIN_TIMEOUT=300
     SPEED_ARGS=(--batch-sizes 32 --steps 2 --fill 300)
-    TRAIN_STEPS=300 TRAIN_HYPERPARAMS=(batch_size:32 learning_starts:100 "policy_kwargs:dict(net_arch=[32, 32])"
-        "subgoal_net_arch:[32, 32]" n_subgoal_samples:2 buffer_size:5000)
+    TRAIN_STEPS=300 TRAIN_HYPERPARAMS=(batch_size:32 learning_starts:100 "policy_kwargs:dict(net_arch=[32, 32], subgoal_net_arch=[32, 32])"
+        n_subgoal_samples:2 buffer_size:5000)
     EVAL_ARGS=(--goal-eval-freq 150 --goal-eval-episodes 1 --goal-eval-hardest-episodes 1 --env-kwargs max_episode_steps:50)
 else
     TESTS_TIMEOUT=120 SPEED_TIMEOUT=90 TRAIN_TIMEOUT=210
     SPEED_ARGS=(--batch-sizes 2048 --steps 30 --fill 2000)
-    TRAIN_STEPS=20000 TRAIN_HYPERPARAMS=(batch_size:2048 learning_starts:2000 "policy_kwargs:dict(net_arch=[256, 256])"
-        "subgoal_net_arch:[256, 256]")
+    TRAIN_STEPS=20000 TRAIN_HYPERPARAMS=(batch_size:2048 learning_starts:2000
+        "policy_kwargs:dict(net_arch=[256, 256], subgoal_net_arch=[256, 256])")
     EVAL_ARGS=(--goal-eval-freq 5000 --goal-eval-episodes 10 --goal-eval-hardest-episodes 5)
     if ! "$PYTHON" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)"; then
         echo "benchmarks/gpu.sh: DEVICE=$DEVICE but torch sees no CUDA device; run it on a CUDA machine, or DEVICE=cpu for a dry run." >&2
