@@ -268,3 +268,18 @@ def test_goal_eval_ids_of_v1_and_the_stitching_split():
         assert all(task_id in gym.registry for task_id in goal_eval_env_ids(env_id).values()), env_id
     with pytest.raises(ValueError, match="point mass only"):
         goal_eval_env_ids("sb3_ve/AntMaze-Giant-v1")
+
+
+def test_v0_point_mazes_are_not_reported_out_of_date():
+    """gymnasium's "out of date" note is dropped for the point mazes' -v0 ids only (other ids keep it)."""
+    import warnings
+
+    from sb3_ve.envs.registration import register_envs
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        register_envs()  # puts its filter in front again
+        gym.make("sb3_ve/PointMaze-U-v0").close()
+        gym.make("CartPole-v0").close()
+    out_of_date = [str(w.message) for w in caught if "out of date" in str(w.message)]
+    assert len(out_of_date) == 1 and "CartPole-v0" in out_of_date[0], out_of_date

@@ -55,6 +55,8 @@ outermost; e.g. ``gym.make("sb3_ve/PixelPush-v0", image_size=48)``.
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 from gymnasium.envs.registration import WrapperSpec
 
@@ -174,8 +176,15 @@ def _register(env_id: str, **kwargs) -> None:
         gym.register(env_id, **kwargs)
 
 
+#: gymnasium's note that an id is "out of date" once a later version is registered: the point mazes' ``-v0`` ids are
+#: the control rate of the committed ``pointmaze`` v3 results, supported beside ``-v1``, so the note is dropped for them
+#: (and only for them)
+POINT_MAZE_V0_NOTE = r".*The environment sb3_ve/PointMaze-[A-Za-z-]+-v0 is out of date"
+
+
 def register_envs() -> None:
     """Register all ids (idempotent: ids already registered are left as they are)."""
+    warnings.filterwarnings("ignore", message=POINT_MAZE_V0_NOTE, category=DeprecationWarning)
     for agent, maze, goal_type, task in _maze_variants(0):
         _register(
             maze_env_id(agent, maze, goal_type, task),
