@@ -262,6 +262,11 @@ def test_all_ids_registered_and_made():
         "sb3_ve/PointMaze-Pi-FullState-v0",
         "sb3_ve/PointMaze-U-FullState-Constrained-v0",
         "sb3_ve/AntMaze-U-FullState-v0",
+        # the -v1 ids (20 Hz): a big maze, the stitching split, the constrained U, a full-state hardest task
+        "sb3_ve/PointMaze-Giant-v1",
+        "sb3_ve/PointMaze-Large-FullState-Stitch-v1",
+        "sb3_ve/PointMaze-U-Constrained-v1",
+        "sb3_ve/PointMaze-Pi-FullState-Hardest-v1",
     ],
 )
 def test_env_checkers(env_id):

@@ -7,9 +7,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium_robotics.envs.maze.maps import LARGE_MAZE
-from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_ve.callbacks import goal_eval_env_ids
@@ -198,25 +196,6 @@ def test_v1_ids_registered_and_made():
         maze_env_id("PointMaze", "Large", task="same_side", version=1)
     with pytest.raises(ValueError, match="Unknown version"):
         maze_env_id(version=2)
-
-
-@pytest.mark.parametrize(
-    "env_id",
-    [
-        "sb3_ve/PointMaze-Giant-v1",
-        "sb3_ve/PointMaze-Large-FullState-Stitch-v1",
-        "sb3_ve/PointMaze-U-Constrained-v1",
-        "sb3_ve/PointMaze-Pi-FullState-Hardest-v1",
-    ],
-)
-def test_env_checkers(env_id):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        env = gym.make(env_id)
-        gym_check_env(env.unwrapped, skip_render_check=True)
-        gym_check_env(env, skip_render_check=True)
-        sb3_check_env(env)
-        assert type(gym.make(env.spec)) is type(env)
 
 
 @pytest.mark.parametrize("env_id", ["sb3_ve/PointMaze-Giant-Stitch-v1", "sb3_ve/PointMaze-Large-FullState-v1"])
