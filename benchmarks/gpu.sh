@@ -5,8 +5,13 @@
 #      VESAC learning, save/load on cuda and onto the CPU), at most 2 minutes;
 #   2. benchmarks/update_speed.py at batch 2048 on the device (ms per gradient step, VESAC vs SAC + HER),
 #      at most 1.5 minutes;
-#   3. a short AntMaze-U full-state VESAC training at the paper's scale (batch 2048, [256, 256] networks),
-#      stopped after 3.5 minutes at the latest (SIGINT: RL Zoo saves what it has), with its timings.
+#   3. a short VESAC training at the paper's scale (batch 2048, [256, 256] networks) on the authors' own U maze
+#      (sb3_ve/AntULong-v0, full-state goals), stopped after 3.5 minutes at the latest (SIGINT: RL Zoo saves what
+#      it has), with its timings.
+#
+# ANT_ENV picks the training id of step 3 (default sb3_ve/AntULong-v0; e.g. sb3_ve/AntMaze-U-FullState-v0 for
+# gymnasium-robotics' geometry), ANT_STEPS its budget and ANT_TIMEOUT its time limit in seconds: the paper's Fig. 12
+# checkpoint on U is ANT_STEPS=150000 ANT_TIMEOUT=36000 (hours, not minutes; evaluations every 5k steps).
 #
 # Usage: benchmarks/gpu.sh [OUT_DIR]      (default OUT_DIR: benchmarks/results/gpu)
 #        DEVICE=cpu benchmarks/gpu.sh OUT  (dry run on a machine without a GPU: the same steps at toy sizes,
@@ -20,6 +25,7 @@
 set -uo pipefail
 
 DEVICE="${DEVICE:-cuda}"
+ANT_ENV="${ANT_ENV:-sb3_ve/AntULong-v0}"
 PYTHON="${PYTHON:-python}"
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="${1:-$ROOT/benchmarks/results/gpu}"
@@ -45,6 +51,8 @@ else
         exit 2
     fi
 fi
+TRAIN_STEPS="${ANT_STEPS:-$TRAIN_STEPS}"
+TRAIN_TIMEOUT="${ANT_TIMEOUT:-$TRAIN_TIMEOUT}"
 
 COMMIT="$(git -C "$ROOT" rev-parse HEAD 2>/dev/null || echo unknown)"
 DIRTY=false
@@ -77,23 +85,23 @@ run_step update_speed "$SPEED_TIMEOUT" "$PYTHON" benchmarks/update_speed.py "${S
 # 3. AntMaze-U, full-state goals, at the paper's scale, with its timings
 TRAIN_DIR="$(mktemp -d "${TMPDIR:-/tmp}/sb3_ve_gpu_XXXXXX")"
 TRAIN_START=$SECONDS
-run_step antmaze "$TRAIN_TIMEOUT" "$PYTHON" -m sb3_ve.train --algo vesac --env sb3_ve/AntMaze-U-FullState-v0 \
+run_step antmaze "$TRAIN_TIMEOUT" "$PYTHON" -m sb3_ve.train --algo vesac --env "$ANT_ENV" \
     -n "$TRAIN_STEPS" --seed 0 --device "$DEVICE" -f "$TRAIN_DIR" --no-progress-bar \
     --hyperparams "${TRAIN_HYPERPARAMS[@]}" "${EVAL_ARGS[@]}" > "$OUT/antmaze_train.log" 2>&1
 TRAIN_WALL=$((SECONDS - TRAIN_START))
 
-"$PYTHON" - "$OUT" "$TRAIN_DIR" "$TRAIN_WALL" "$TRAIN_STEPS" "$DEVICE" "$COMMIT" "$DIRTY" "$GPU" "${TRAIN_HYPERPARAMS[@]}" <<'EOF'
+"$PYTHON" - "$OUT" "$TRAIN_DIR" "$TRAIN_WALL" "$TRAIN_STEPS" "$DEVICE" "$COMMIT" "$DIRTY" "$GPU" "$ANT_ENV" "${TRAIN_HYPERPARAMS[@]}" <<'EOF'
 import csv
 import json
 import shutil
 import sys
 from pathlib import Path
 
-out, train_dir, wall, steps, device, commit, dirty, gpu, *hyperparams = sys.argv[1:]
+out, train_dir, wall, steps, device, commit, dirty, gpu, env_id, *hyperparams = sys.argv[1:]
 out = Path(out)
 runs = sorted(Path(train_dir).glob("vesac/*_*"))
 timings = {
-    "env": "sb3_ve/AntMaze-U-FullState-v0",
+    "env": env_id,
     "algo": "vesac",
     "device": device,
     "gpu": gpu or None,

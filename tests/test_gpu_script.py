@@ -54,6 +54,7 @@ def test_gpu_script_dry_run_on_the_cpu(tmp_path):
     speed = json.loads((out / "update_speed.json").read_text())
     assert speed["device"] == "cpu" and speed["rows"][0]["batch_size"] == 32 and speed["rows"][0]["vesac_ms"] > 0
     timings = json.loads((out / "antmaze_timings.json").read_text())
+    assert timings["env"] == "sb3_ve/AntULong-v0"  # the authors' U maze, by default
     assert timings["timesteps_reached"] == 300 and timings["stopped_by_time_limit"] is False
     assert 0 < timings["train_time_s_at_last_evaluation"] < timings["wall_s"] + 1
     assert [row["timesteps"] for row in timings["evaluations"]] == [150.0, 300.0]
