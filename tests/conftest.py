@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import gymnasium_robotics
+import mujoco
 import numpy as np
 import pytest
 import torch as th
@@ -16,6 +18,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_ve import VirtualExperienceReplayBuffer
 from sb3_ve.envs import MinusOneRewardWrapper
+from sb3_ve.envs.offscreen import headless_gl_backend
 
 gym.register_envs(gymnasium_robotics)
 th.set_num_threads(1)  # also for module-scoped fixtures, which are built before _single_torch_thread
@@ -23,6 +26,20 @@ th.set_num_threads(1)  # also for module-scoped fixtures, which are built before
 MAZE_ID = "PointMaze_UMaze-v3"
 #: episode-id offset of each env column of IdGoalEnv (ids of env j are j * ENV_ID_OFFSET + k)
 ENV_ID_OFFSET = 1000
+#: why the rendering tests skip where :func:`can_render` is False
+NO_OFFSCREEN_GL = "no offscreen OpenGL (install EGL, e.g. Mesa's libegl1)"
+
+
+@functools.cache
+def can_render() -> bool:
+    """Whether an offscreen OpenGL context can be made here (EGL on a headless Linux machine); tried once."""
+    try:
+        with headless_gl_backend():
+            renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
+        renderer.close()
+    except Exception:
+        return False
+    return True
 
 
 @pytest.fixture(autouse=True)

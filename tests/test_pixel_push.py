@@ -11,26 +11,16 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import NO_OFFSCREEN_GL, can_render
 from gymnasium.utils.env_checker import check_env as gym_check_env
 
 from sb3_ve.envs import FetchPixelPushEnv
-from sb3_ve.envs.pixel_push import CAMERA_VIEW, PUCK_HALF_HEIGHT, WORKSPACE_CENTER, headless_gl_backend
+from sb3_ve.envs.pixel_push import CAMERA_VIEW, PUCK_HALF_HEIGHT, WORKSPACE_CENTER
 
 PUSH_ID = "sb3_ve/PixelPush-v0"
 
 
-def _can_render() -> bool:
-    """Whether an offscreen OpenGL context can be made here (EGL on a headless Linux machine)."""
-    try:
-        with headless_gl_backend():
-            renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
-        renderer.close()
-    except Exception:
-        return False
-    return True
-
-
-pytestmark = pytest.mark.skipif(not _can_render(), reason="no offscreen OpenGL (install EGL, e.g. Mesa's libegl1)")
+pytestmark = pytest.mark.skipif(not can_render(), reason=NO_OFFSCREEN_GL)
 
 
 @pytest.fixture(scope="module")

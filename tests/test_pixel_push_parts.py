@@ -7,10 +7,11 @@ import os
 import mujoco
 import numpy as np
 import pytest
+from conftest import NO_OFFSCREEN_GL, can_render
 from gymnasium_robotics.envs import robot_env
 from gymnasium_robotics.envs.fetch.push import MODEL_XML_PATH
 
-from sb3_ve.envs.offscreen import OffscreenCamera, headless_gl_backend
+from sb3_ve.envs.offscreen import OffscreenCamera
 from sb3_ve.envs.pixel_push_goals import (
     as_goal_states,
     check_goal_state,
@@ -80,17 +81,7 @@ def test_goal_state_space_bounds_the_hand_by_the_workspace_and_the_puck_by_the_t
     assert space.dtype == np.float32
 
 
-def _can_render() -> bool:
-    try:
-        with headless_gl_backend():
-            renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 8, 8)
-        renderer.close()
-    except Exception:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _can_render(), reason="no offscreen OpenGL (install EGL, e.g. Mesa's libegl1)")
+@pytest.mark.skipif(not can_render(), reason=NO_OFFSCREEN_GL)
 def test_scene_and_camera_show_the_puck_and_close():
     push_xml = os.path.join(os.path.dirname(robot_env.__file__), "assets", MODEL_XML_PATH)  # as MujocoRobotEnv
     scene = build_push_scene(push_xml, 32, 16, 16)
